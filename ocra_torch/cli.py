@@ -1,0 +1,109 @@
+"""The ``ocra`` command: ``ocra demo``, ``ocra robots``, ``ocra bench``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import replace
+
+import torch
+
+
+def _add_robot_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robot", default=None, help="built-in robot name or robot YAML file (default: rx200)")
+    p.add_argument("--urdf", default=None, help="any other arm: its URDF file (needs --ee)")
+    p.add_argument("--ee", default=None, help="end-effector link name (with --urdf, or to override)")
+    p.add_argument("--chain", default=None, help="chain-point preset of the robot config (e.g. 'reference')")
+
+
+def _load(args: argparse.Namespace, dtype=torch.float64):
+    from .robots import load_robot
+
+    return load_robot(args.robot, urdf=args.urdf, ee_link=args.ee, chain=args.chain, dtype=dtype, device=args.device)
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from .demo import format_summary, run_demo
+    from .retargeter import RetargeterConfig
+
+    model, cfg = _load(args)
+    loss = replace(cfg.loss, kind=args.loss)
+    out = run_demo(model, args.out, loss, RetargeterConfig(warm_solver=args.warm_solver), args.fps, args.duration)
+    print(format_summary(out))
+    return 0 if out.trajectory.valid.any() else 1
+
+
+def cmd_robots(args: argparse.Namespace) -> int:
+    from .robots import builtin_robots, load_config
+
+    print(f"{'name':8s} {'dof':>3s}  {'end effector':24s} joints / description")
+    for name in builtin_robots():
+        cfg = load_config(name)
+        try:
+            model = cfg.build()
+            dof, joints = str(model.dof), ", ".join(model.joint_names)
+        except (FileNotFoundError, ValueError) as exc:
+            dof, joints = "?", f"(cannot load: {exc})"
+        print(f"{name:8s} {dof:>3s}  {cfg.ee_link:24s} {joints}")
+        print(f"{'':8s} {'':3s}  {'':24s} {cfg.description}")
+    print("Any other arm: --urdf PATH --ee LINK")
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from .bench import BenchConfig, run_bench
+
+    cfg = BenchConfig(
+        robots=tuple(args.robots.split(",")),
+        device=args.device,
+        batch_sizes=tuple(int(b) for b in args.batch_sizes.split(",")),
+        stream_frames=args.frames,
+    )
+    run_bench(cfg, json_path=args.json)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="ocra", description="OCRA human-to-robot arm motion retargeting (PyTorch)."
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("demo", help="retarget the built-in demo motion onto a robot and write the trajectory")
+    _add_robot_args(p)
+    p.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
+    p.add_argument("--duration", type=float, default=8.0, help="motion length in seconds (default 8)")
+    p.add_argument("--fps", type=float, default=30.0, help="frame rate (default 30)")
+    p.add_argument("--loss", choices=("exact", "reference"), default="exact", help="loss variant (default exact)")
+    p.add_argument("--warm-solver", choices=("slsqp", "lbfgs"), default="slsqp", help="warm-start solver")
+    p.add_argument("--device", default="cpu", help="torch device for the multi-start solve (cpu, cuda)")
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("robots", help="list the built-in robots")
+    p.set_defaults(func=cmd_robots)
+
+    p = sub.add_parser("bench", help="benchmark solve latency, batch throughput and FK + gradient cost")
+    p.add_argument("--robots", default="rx200,panda", help="comma-separated robots (default rx200,panda)")
+    p.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
+    p.add_argument("--batch-sizes", default="1,64,1024,8192", help="batch sizes for throughput and FK timing")
+    p.add_argument("--frames", type=int, default=300, help="frames of the warm-started stream (default 300)")
+    p.add_argument("--json", default=None, help="also write the numbers to this JSON file")
+    p.set_defaults(func=cmd_bench)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "command", None):
+        parser.print_help()
+        return 2
+    try:
+        return args.func(args)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"ocra {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,128 @@
+"""The human arm as the solver sees it: batched shoulder, elbow, hand and hand orientation.
+
+Positions are metres in the robot root frame (x forward, y left, z up); the hand
+orientation is a unit quaternion (x, y, z, w). Every field has shape ``(*batch, ...)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+
+SIDES = ("right", "left")
+MIN_SEGMENT_M = 1e-6  # a shorter upper arm or forearm has no direction
+QUAT_NORM_TOL = 1e-3  # |‖q‖ - 1| above this means the quaternion was not normalised
+
+
+@dataclass(frozen=True)
+class HumanFrames:
+    """One arm over ``*batch`` frames. ``side`` says which arm it is ('right' or 'left')."""
+
+    p_shoulder_m: torch.Tensor  # (*b, 3)
+    p_elbow_m: torch.Tensor  # (*b, 3)
+    p_hand_m: torch.Tensor  # (*b, 3)
+    quat_hand_xyzw: torch.Tensor  # (*b, 4)
+    side: str = "right"
+
+    def __post_init__(self) -> None:
+        if self.side not in SIDES:
+            raise ValueError(f"side must be one of {SIDES}, got {self.side!r}")
+        shapes = {
+            "p_shoulder_m": tuple(self.p_shoulder_m.shape),
+            "p_elbow_m": tuple(self.p_elbow_m.shape),
+            "p_hand_m": tuple(self.p_hand_m.shape),
+        }
+        q = tuple(self.quat_hand_xyzw.shape)
+        if any(s[-1:] != (3,) for s in shapes.values()) or q[-1:] != (4,):
+            raise ValueError(f"positions must be (*batch, 3) and the quaternion (*batch, 4); got {shapes}, quat {q}")
+        if len({s[:-1] for s in shapes.values()} | {q[:-1]}) != 1:
+            raise ValueError(f"all fields must share one batch shape; got {shapes}, quat {q}")
+
+    @classmethod
+    def from_arrays(
+        cls,
+        shoulder,
+        elbow,
+        hand,
+        quat_xyzw,
+        side: str = "right",
+        dtype: torch.dtype = torch.float64,
+        device: str | torch.device = "cpu",
+    ) -> "HumanFrames":
+        """Build from anything array-like (lists, numpy, tensors)."""
+        t = lambda a: torch.as_tensor(np.asarray(a) if not torch.is_tensor(a) else a, dtype=dtype, device=device)  # noqa: E731
+        return cls(t(shoulder), t(elbow), t(hand), t(quat_xyzw), side)
+
+    @property
+    def batch_shape(self) -> torch.Size:
+        return self.p_hand_m.shape[:-1]
+
+    def __len__(self) -> int:
+        return self.batch_shape[0] if self.batch_shape else 1
+
+    def __getitem__(self, idx) -> "HumanFrames":
+        return HumanFrames(
+            self.p_shoulder_m[idx], self.p_elbow_m[idx], self.p_hand_m[idx], self.quat_hand_xyzw[idx], self.side
+        )
+
+    def to(self, dtype: torch.dtype | None = None, device: str | torch.device | None = None) -> "HumanFrames":
+        f = lambda a: a.to(dtype=dtype or a.dtype, device=device or a.device)  # noqa: E731
+        return HumanFrames(f(self.p_shoulder_m), f(self.p_elbow_m), f(self.p_hand_m), f(self.quat_hand_xyzw), self.side)
+
+    def unsqueeze(self, dim: int) -> "HumanFrames":
+        """Insert a batch axis (e.g. for K starts): ``dim`` counts batch axes only."""
+        d = dim if dim >= 0 else dim - 1
+        f = lambda a: a.unsqueeze(d)  # noqa: E731
+        return HumanFrames(f(self.p_shoulder_m), f(self.p_elbow_m), f(self.p_hand_m), f(self.quat_hand_xyzw), self.side)
+
+    def mirrored(self) -> "HumanFrames":
+        """The same motion reflected across the x-z plane (y -> -y), side swapped.
+
+        Lets a left arm drive a robot set up for a right arm (or back). The hand
+        rotation R becomes M R M with M = diag(1, -1, 1): quaternion (x, y, z, w) -> (-x, y, -z, w).
+        """
+        m = torch.tensor([1.0, -1.0, 1.0], dtype=self.p_hand_m.dtype, device=self.p_hand_m.device)
+        mq = torch.tensor([-1.0, 1.0, -1.0, 1.0], dtype=self.p_hand_m.dtype, device=self.p_hand_m.device)
+        other = "left" if self.side == "right" else "right"
+        return HumanFrames(self.p_shoulder_m * m, self.p_elbow_m * m, self.p_hand_m * m, self.quat_hand_xyzw * mq, other)
+
+    def with_positions(self, shoulder: torch.Tensor, elbow: torch.Tensor, hand: torch.Tensor) -> "HumanFrames":
+        return replace(self, p_shoulder_m=shoulder, p_elbow_m=elbow, p_hand_m=hand)
+
+    # ------------------------------------------------------------------ validation
+    def problems(self) -> list[tuple[str, torch.Tensor]]:
+        """(description, per-frame bool mask of frames with that problem), for each kind of problem."""
+        fields = (self.p_shoulder_m, self.p_elbow_m, self.p_hand_m, self.quat_hand_xyzw)
+        nonfinite = torch.zeros(self.batch_shape, dtype=torch.bool, device=self.p_hand_m.device)
+        for a in fields:
+            nonfinite |= ~torch.isfinite(a).all(-1)
+        upper = torch.nan_to_num((self.p_elbow_m - self.p_shoulder_m).norm(dim=-1), nan=1.0)
+        fore = torch.nan_to_num((self.p_hand_m - self.p_elbow_m).norm(dim=-1), nan=1.0)
+        qn = torch.nan_to_num(self.quat_hand_xyzw.norm(dim=-1), nan=1.0)
+        return [
+            ("a non-finite (NaN or inf) value", nonfinite),
+            (f"a zero-length upper arm (shoulder-elbow < {MIN_SEGMENT_M} m)", upper < MIN_SEGMENT_M),
+            (f"a zero-length forearm (elbow-hand < {MIN_SEGMENT_M} m)", fore < MIN_SEGMENT_M),
+            ("a zero hand quaternion", qn < 1e-9),
+            (f"an unnormalised hand quaternion (|norm - 1| > {QUAT_NORM_TOL})", ((qn - 1).abs() > QUAT_NORM_TOL) & (qn >= 1e-9)),
+        ]
+
+    def valid_mask(self) -> torch.Tensor:
+        """``(*batch,)`` bool: True where the frame can be retargeted."""
+        bad = torch.zeros(self.batch_shape, dtype=torch.bool, device=self.p_hand_m.device)
+        for _, mask in self.problems():
+            bad |= mask
+        return ~bad
+
+    def check(self) -> None:
+        """Raise ValueError naming the first problem and the first frame that has it."""
+        for what, mask in self.problems():
+            if bool(mask.any()):
+                where = "" if mask.dim() == 0 else f" at frame {tuple(int(i) for i in mask.nonzero()[0])}"
+                n = int(mask.sum())
+                raise ValueError(
+                    f"human arm has {what}{where} ({n} frame(s) affected); drop or repair these frames "
+                    "(HumanFrames.valid_mask() marks them) before retargeting"
+                )

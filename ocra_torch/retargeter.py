@@ -1,0 +1,186 @@
+"""Stream retargeting: one target frame in, one safe joint command out, at every control step.
+
+The Retargeter holds the state a stream needs: the warm start, the last command and the
+time of the last good frame. The first solve (and the first after the stream was lost for
+longer than ``stale_after_s``) is a batched multi-start L-BFGS; later ones warm-start from
+the previous solution (SLSQP, the reference's solver, or a few L-BFGS iterations). A bad
+frame (NaN, degenerate arm, beyond reach) or a failed solve returns ``ok=False`` with the
+reason, and leaves the warm start and the last command untouched.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from .human import HumanFrames
+from .loss import LossConfig
+from .objective import ocra_loss
+from .robot import RobotModel
+from .solvers.lbfgs import LbfgsConfig, lbfgs_multistart
+from .solvers.slsqp import SlsqpConfig, SlsqpSolver
+
+WARM_SOLVERS = ("slsqp", "lbfgs")
+
+
+@dataclass(frozen=True)
+class RetargeterConfig:
+    warm_solver: str = "slsqp"  # solver for warm-started frames: 'slsqp' (reference) or 'lbfgs'
+    multistart: LbfgsConfig = LbfgsConfig()  # first solve / after a lost stream
+    warm_lbfgs: LbfgsConfig = LbfgsConfig(num_starts=1, max_iter=30, restart_every=0)
+    slsqp: SlsqpConfig = SlsqpConfig()
+    stale_after_s: float = 0.5  # a gap between good frames longer than this counts as a lost stream
+    max_speed_scale: float | None = 1.0  # per-step limit: scale * URDF joint velocity; None disables it
+    default_dt_s: float = 1.0 / 30.0  # step used for the rate limit when frames carry no time
+    reach_margin: float = 1.0  # a hand beyond margin * the robot's reach is not sent to the solver
+
+    def __post_init__(self) -> None:
+        if self.warm_solver not in WARM_SOLVERS:
+            raise ValueError(f"warm_solver must be one of {WARM_SOLVERS}, got {self.warm_solver!r}")
+        if self.max_speed_scale is not None and not self.max_speed_scale > 0:
+            raise ValueError(f"max_speed_scale must be > 0 or None, got {self.max_speed_scale}")
+
+
+@dataclass(frozen=True)
+class RetargetResult:
+    ok: bool
+    reason: str  # empty when ok, else why no command was produced
+    joint_names: tuple[str, ...]
+    q_rad: np.ndarray | None  # the command: solution after the rate limit, within joint limits
+    q_solution_rad: np.ndarray | None  # the solver's solution before the rate limit
+    loss: float = math.nan  # loss terms at q_rad
+    eps_s: float = math.nan
+    eps_o: float = math.nan
+    eps_ee: float = math.nan
+    ee_error_m: float = math.nan
+    solve_time_s: float = 0.0
+    mode: str = ""  # 'multistart' or 'warm'
+    rate_limited: bool = False
+    extra: dict = field(default_factory=dict)
+
+
+class Retargeter:
+    """Warm-started stream solver for one robot. Not thread-safe: one stream per instance."""
+
+    def __init__(
+        self,
+        model: RobotModel,
+        loss: LossConfig = LossConfig(),
+        cfg: RetargeterConfig = RetargeterConfig(),
+        q_initial_rad=None,
+    ) -> None:
+        self.model = model
+        self.loss_cfg = loss
+        self.cfg = cfg
+        self._model64 = model.to(dtype=torch.float64, device="cpu")
+        self._slsqp = SlsqpSolver(self._model64, loss, cfg.slsqp) if cfg.warm_solver == "slsqp" else None
+        self._arm = self._model64.proportions()
+        self._v_max = self._model64.velocity_np.copy()
+        self._q_initial = None if q_initial_rad is None else self._clip(np.asarray(q_initial_rad, dtype=np.float64))
+        self.reset()
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return self.model.joint_names
+
+    def reset(self) -> None:
+        """Forget the stream: the next solve is multi-start (seeded with the last command)."""
+        self._warm: np.ndarray | None = None
+        self._last_cmd: np.ndarray | None = self._q_initial
+        self._last_t: float | None = None
+
+    def _clip(self, q: np.ndarray) -> np.ndarray:
+        return np.clip(q, self._model64.lower_np, self._model64.upper_np)
+
+    def _fail(self, reason: str, t0: float, mode: str = "") -> RetargetResult:
+        return RetargetResult(False, reason, self.joint_names, None, None, solve_time_s=time.perf_counter() - t0, mode=mode)
+
+    def solve(self, target: HumanFrames, t_s: float | None = None) -> RetargetResult:
+        """Retarget one frame (batch shape ``()``, robot root frame, already normalised)."""
+        t0 = time.perf_counter()
+        if target.batch_shape != torch.Size([]):
+            raise ValueError(f"Retargeter.solve takes one frame; got batch shape {tuple(target.batch_shape)}")
+        target = target.to(dtype=torch.float64, device="cpu")
+        problems = [what for what, mask in target.problems() if bool(mask)]
+        if problems:
+            return self._fail(f"invalid input: {problems[0]}", t0)
+        dist = float((target.p_hand_m - self._arm.p_root_shoulder).norm())
+        if dist > self.cfg.reach_margin * self._arm.reach_m:
+            return self._fail(
+                f"unreachable: hand {dist:.3f} m from the robot shoulder, reach {self._arm.reach_m:.3f} m", t0
+            )
+
+        stale = self._last_t is not None and t_s is not None and (t_s - self._last_t) > self.cfg.stale_after_s
+        if self._warm is None or stale:
+            mode = "multistart"
+            seed = self._last_cmd if self._last_cmd is not None else self._model64.home_q_np()
+            try:
+                res = lbfgs_multistart(
+                    self.model,
+                    target.unsqueeze(0),
+                    self.loss_cfg,
+                    self.cfg.multistart,
+                    warm=torch.as_tensor(seed[None], dtype=self.model.dtype, device=self.model.device),
+                )
+                q = res.q_rad[0].detach().to("cpu", torch.float64).numpy()
+            except Exception as exc:  # a solver failure must never escape into a control loop
+                return self._fail(f"solver error: {type(exc).__name__}: {exc}", t0, mode)
+        else:
+            mode = "warm"
+            try:
+                if self._slsqp is not None:
+                    r = self._slsqp.solve(target, self._warm, warm=True)
+                    if not r.accepted:
+                        return self._fail(f"solver: SLSQP did not converge ({r.message})", t0, mode)
+                    q = r.q_rad
+                else:
+                    res = lbfgs_multistart(
+                        self.model,
+                        target.unsqueeze(0),
+                        self.loss_cfg,
+                        self.cfg.warm_lbfgs,
+                        warm=torch.as_tensor(self._warm[None], dtype=self.model.dtype, device=self.model.device),
+                    )
+                    q = res.q_rad[0].detach().to("cpu", torch.float64).numpy()
+            except Exception as exc:
+                return self._fail(f"solver error: {type(exc).__name__}: {exc}", t0, mode)
+        if not np.all(np.isfinite(q)):
+            return self._fail("solver: non-finite solution", t0, mode)
+        q = self._clip(q)
+
+        cmd, limited = q, False
+        if self.cfg.max_speed_scale is not None and self._last_cmd is not None:
+            dt = self.cfg.default_dt_s if (t_s is None or self._last_t is None) else max(t_s - self._last_t, 0.0)
+            if stale:
+                dt = self.cfg.default_dt_s  # after a gap, move no faster than one nominal step
+            step = self.cfg.max_speed_scale * self._v_max * dt
+            delta = np.clip(q - self._last_cmd, -step, step)
+            cmd = self._clip(self._last_cmd + delta)
+            limited = bool(np.any(np.abs(cmd - q) > 1e-12))
+
+        with torch.no_grad():
+            terms = ocra_loss(self._model64, torch.from_numpy(cmd), target, self.loss_cfg)
+            ee = float((self._model64.fk(torch.from_numpy(cmd)).p_root_chain[-1] - target.p_hand_m).norm())
+        self._warm = q
+        self._last_cmd = cmd
+        if t_s is not None:
+            self._last_t = t_s
+        return RetargetResult(
+            True,
+            "",
+            self.joint_names,
+            cmd,
+            q,
+            float(terms.total),
+            float(terms.eps_s),
+            float(terms.eps_o),
+            float(terms.eps_ee),
+            ee,
+            time.perf_counter() - t0,
+            mode,
+            limited,
+        )

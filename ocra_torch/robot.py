@@ -1,0 +1,328 @@
+"""A serial robot arm built from a URDF: optimisation joints, limits, chain points, batched FK.
+
+Forward kinematics runs through a pytorch-kinematics ``Chain`` whose frames we build from
+the exact float64 URDF values (``ocra_torch.urdf``), so float64 FK agrees with an exact
+computation to ~1e-15 m, and float32 is the nearest float32 of the same chain.
+Fixed joints whose links are not needed are folded into the next frame, so the FK
+walks only the frames that matter.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+import pytorch_kinematics as pk
+import torch
+
+from .urdf import ACTUATED_TYPES, ArmPath, arm_path
+
+
+@dataclass(frozen=True)
+class FKResult:
+    """Batched FK output. ``p_root_chain`` ``(*b, m, 3)`` m; ``R_root_ee`` ``(*b, 3, 3)``."""
+
+    p_root_chain: torch.Tensor
+    R_root_ee: torch.Tensor
+    p_root_ee: torch.Tensor
+
+
+@dataclass(frozen=True)
+class ArmProportions:
+    """The robot arm's shoulder point (root frame, m) and segment lengths (m) at its home pose."""
+
+    p_root_shoulder: torch.Tensor  # (3,)
+    upper_arm_m: float
+    forearm_m: float
+    reach_m: float  # largest shoulder -> EE distance found over the joint range
+
+
+@dataclass(frozen=True)
+class _FrameSpec:
+    name: str  # link name
+    T_parent_frame: np.ndarray  # (4, 4) float64
+    joint_name: str | None  # None for fixed frames
+    joint_type: str  # 'fixed' | 'revolute' | 'prismatic' (pk's names)
+    axis: np.ndarray
+
+
+class RobotModel:
+    """An arm: joints on the root -> EE path, their limits, chain points and batched FK.
+
+    ``q`` always means the optimisation joints, in ``joint_names`` order, shape ``(*b, dof)``.
+    Joints on the path that are not optimised (``fixed_joints``) are held at their value;
+    mimic joints follow their source joint.
+    """
+
+    def __init__(
+        self,
+        urdf: str | Path,
+        ee_link: str,
+        *,
+        root_link: str | None = None,
+        chain_links: Sequence[str] | None = None,
+        shoulder_link: str | None = None,
+        elbow_link: str | None = None,
+        fixed_joints: Mapping[str, float] | None = None,
+        name: str | None = None,
+        dtype: torch.dtype = torch.float64,
+        device: str | torch.device = "cpu",
+    ) -> None:
+        path = arm_path(urdf, ee_link, root_link)
+        self.path: ArmPath = path
+        self.name = name or path.robot_name
+        self.urdf_source = path.source
+        self.root_link = path.root_link
+        self.ee_link = ee_link
+        self.dtype = dtype
+        self.device = torch.device(device)
+        fixed_joints = dict(fixed_joints or {})
+
+        path_names = [j.name for j in path.joints]
+        for jn in fixed_joints:
+            if jn not in path_names:
+                raise ValueError(
+                    f"fixed joint {jn!r} is not on the path {path.root_link!r} -> {ee_link!r}; "
+                    f"joints on the path: {path_names}"
+                )
+
+        # Optimisation variables: actuated, not mimic, not held.
+        opt = [j for j in path.joints if j.type in ACTUATED_TYPES and j.mimic is None and j.name not in fixed_joints]
+        if not opt:
+            raise ValueError(f"no joint left to optimise on the path to {ee_link!r} (all are fixed or mimic)")
+        self.joint_names: tuple[str, ...] = tuple(j.name for j in opt)
+        self.dof = len(opt)
+        self.joint_types: tuple[str, ...] = tuple(j.type for j in opt)
+        lower = np.array([j.lower for j in opt])
+        upper = np.array([j.upper for j in opt])
+        self.lower_np, self.upper_np = lower, upper
+        self.velocity_np = np.array([j.velocity for j in opt])
+        self.fixed_joints = fixed_joints
+
+        # Map q_opt -> the values of every actuated path joint (pk's variables): A q + b.
+        actuated = [j for j in path.joints if j.type in ACTUATED_TYPES]
+        A = np.zeros((len(actuated), self.dof))
+        b = np.zeros(len(actuated))
+        col = {n: i for i, n in enumerate(self.joint_names)}
+        for r, j in enumerate(actuated):
+            if j.name in fixed_joints:
+                b[r] = float(fixed_joints[j.name])
+            elif j.mimic is not None:
+                src, mult, off = j.mimic
+                if src in col:
+                    A[r, col[src]] = mult
+                    b[r] = off
+                elif src in fixed_joints:
+                    b[r] = mult * float(fixed_joints[src]) + off
+                else:
+                    raise ValueError(
+                        f"mimic joint {j.name!r} follows {src!r}, which is not an optimised joint on the "
+                        f"path to {ee_link!r}; hold it with fixed_joints={{'{j.name}': value}}"
+                    )
+            else:
+                A[r, col[j.name]] = 1.0
+        self._A_np, self._b_np = A, b
+        self._identity_map = A.shape[0] == A.shape[1] and np.array_equal(A, np.eye(self.dof)) and not b.any()
+
+        self.path_links = tuple(path.links)
+        self.shoulder_link = shoulder_link or self._auto_shoulder()
+        self.elbow_link = elbow_link or self._auto_elbow()
+        self._check_links("landmark", (self.shoulder_link, self.elbow_link))
+        # Default chain: the three landmarks, the robot's counterpart of the human's shoulder,
+        # elbow and hand; a reachable human arm is then matched exactly (loss 0).
+        chain_links = tuple(chain_links) if chain_links is not None else (self.shoulder_link, self.elbow_link, ee_link)
+        self._check_links("chain point", chain_links)
+        if len(chain_links) < 2:
+            raise ValueError("the robot chain needs at least 2 chain links (a polyline of one segment)")
+        self.chain_links = chain_links
+
+        self._frames = self._frame_specs(set(chain_links) | {self.shoulder_link, self.elbow_link, ee_link})
+        self._build_tensors()
+
+    # ------------------------------------------------------------------ construction
+    def _check_links(self, role: str, names: Sequence[str]) -> None:
+        for n in names:
+            if n not in self.path_links:
+                known = "known" if n in self.path.all_links else "unknown"
+                raise ValueError(
+                    f"{role} link {n!r} is {known} but not on the path {self.root_link!r} -> {self.ee_link!r} "
+                    f"of {self.urdf_source}; links on the path are: {', '.join(self.path_links)}"
+                )
+
+    def _frame_specs(self, needed: set[str]) -> list[_FrameSpec]:
+        frames = [_FrameSpec(self.root_link, np.eye(4), None, "fixed", np.array([0.0, 0.0, 1.0]))]
+        pending = np.eye(4)
+        for j in self.path.joints:
+            T = pending @ j.T_parent_joint
+            if j.type in ACTUATED_TYPES:
+                jt = "prismatic" if j.type == "prismatic" else "revolute"
+                frames.append(_FrameSpec(j.child, T, j.name, jt, j.axis))
+                pending = np.eye(4)
+            elif j.child in needed:
+                frames.append(_FrameSpec(j.child, T, None, "fixed", np.array([0.0, 0.0, 1.0])))
+                pending = np.eye(4)
+            else:
+                pending = T
+        return frames
+
+    def _build_tensors(self) -> None:
+        root = None
+        parent = None
+        for spec in self._frames:
+            joint = pk.Joint(
+                spec.joint_name or f"{spec.name}__fixed",
+                offset=pk.Transform3d(matrix=torch.tensor(spec.T_parent_frame, dtype=torch.float64), dtype=torch.float64),
+                joint_type=spec.joint_type,
+                axis=torch.tensor(spec.axis, dtype=torch.float64),
+                dtype=torch.float64,
+            )
+            frame = pk.Frame(spec.name, link=pk.Link(spec.name), joint=joint)
+            if parent is None:
+                frame.joint = pk.Joint(dtype=torch.float64)
+                root = frame
+            else:
+                parent.add_child(frame)
+            parent = frame
+        chain = pk.Chain(root, dtype=torch.float64)
+        self._chain = chain.to(dtype=self.dtype, device=self.device)
+        pk_names = chain.get_joint_parameter_names()
+        actuated = [j.name for j in self.path.joints if j.type in ACTUATED_TYPES]
+        perm = [actuated.index(n) for n in pk_names]  # pk's order is the walk order; map by name
+        kw = dict(dtype=self.dtype, device=self.device)
+        self._A = torch.tensor(self._A_np[perm], **kw)
+        self._b = torch.tensor(self._b_np[perm], **kw)
+        self._identity_map = self._identity_map and perm == list(range(len(perm)))
+        idx = chain.frame_to_idx
+        self._chain_idx = torch.tensor([idx[n] for n in self.chain_links], device=self.device)
+        self._ee_idx = idx[self.ee_link]
+        self._frame_idx = idx
+        self.lower = torch.tensor(self.lower_np, **kw)
+        self.upper = torch.tensor(self.upper_np, **kw)
+        self.velocity_limit = torch.tensor(self.velocity_np, **kw)
+
+    def _auto_shoulder(self) -> str:
+        # The human shoulder corresponds to the pivot of the second actuated joint.
+        act = [j for j in self.path.joints if j.type in ACTUATED_TYPES]
+        return (act[1] if len(act) > 1 else act[0]).child
+
+    def _home_axes_origins(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Per path link: (world axis of its parent joint, world origin) at the home pose."""
+        values = dict(zip(self.joint_names, self.home_q_np()))
+        T = np.eye(4)
+        out = {self.root_link: (np.array([0.0, 0.0, 1.0]), np.zeros(3))}
+        for j in self.path.joints:
+            T = T @ j.T_parent_joint
+            axis_world = T[:3, :3] @ j.axis
+            if j.type in ACTUATED_TYPES:
+                T = T @ _joint_motion(j.type, j.axis, values.get(j.name, self.fixed_joints.get(j.name, 0.0)))
+            out[j.child] = (axis_world, T[:3, 3].copy())
+        return out
+
+    def _auto_elbow(self) -> str:
+        # The elbow: the first actuated joint after the shoulder whose axis (at home) is
+        # parallel to the shoulder joint's axis; else the middle actuated joint.
+        act = [j for j in self.path.joints if j.type in ACTUATED_TYPES]
+        home = self._home_axes_origins()
+        names = [j.child for j in act]
+        s = names.index(self.shoulder_link) if self.shoulder_link in names else 0
+        a_s = home[names[s]][0]
+        for j in act[s + 1 :]:
+            if abs(float(np.dot(home[j.child][0], a_s))) > 0.99:
+                return j.child
+        return act[min(len(act) - 1, (s + len(act)) // 2)].child
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def bounded(self) -> torch.Tensor:
+        """(dof,) bool: True where the joint has finite position limits."""
+        return torch.isfinite(self.lower) & torch.isfinite(self.upper)
+
+    def home_q_np(self) -> np.ndarray:
+        """Home configuration: zero, clipped into the joint limits."""
+        return np.clip(np.zeros(self.dof), self.lower_np, self.upper_np)
+
+    def home_q(self) -> torch.Tensor:
+        return torch.tensor(self.home_q_np(), dtype=self.dtype, device=self.device)
+
+    def clamp(self, q: torch.Tensor) -> torch.Tensor:
+        return torch.maximum(torch.minimum(q, self.upper), self.lower)
+
+    def to(self, dtype: torch.dtype | None = None, device: str | torch.device | None = None) -> "RobotModel":
+        """A copy of this model with its tensors in ``dtype`` on ``device``."""
+        new = object.__new__(RobotModel)
+        new.__dict__.update(self.__dict__)
+        new.dtype = dtype or self.dtype
+        new.device = torch.device(device) if device is not None else self.device
+        new._build_tensors()
+        return new
+
+    def __repr__(self) -> str:
+        return (
+            f"RobotModel({self.name!r}, dof={self.dof}, joints={list(self.joint_names)}, "
+            f"ee={self.ee_link!r}, chain={list(self.chain_links)}, dtype={self.dtype}, device={self.device})"
+        )
+
+    # ------------------------------------------------------------------ kinematics
+    def _transforms(self, q: torch.Tensor) -> torch.Tensor:
+        """(N, dof) -> (frames, N, 4, 4) root-frame transforms of every kept frame."""
+        th = q if self._identity_map else q @ self._A.T + self._b
+        return self._chain.forward_kinematics_tensor(th)
+
+    def fk(self, q: torch.Tensor) -> FKResult:
+        """Chain points and EE pose for ``q`` ``(*b, dof)`` rad/m."""
+        batch = q.shape[:-1]
+        T = self._transforms(q.reshape(-1, self.dof))
+        p_chain = T[self._chain_idx, :, :3, 3].transpose(0, 1)
+        T_ee = T[self._ee_idx]
+        return FKResult(
+            p_chain.reshape(*batch, len(self.chain_links), 3),
+            T_ee[:, :3, :3].reshape(*batch, 3, 3),
+            T_ee[:, :3, 3].reshape(*batch, 3),
+        )
+
+    def link_positions(self, q: torch.Tensor, links: Sequence[str]) -> torch.Tensor:
+        """Origins ``(*b, len(links), 3)`` of named links that the model keeps (chain, landmarks, EE)."""
+        missing = [n for n in links if n not in self._frame_idx]
+        if missing:
+            raise ValueError(f"links {missing} are not kept by this model; kept: {list(self._frame_idx)}")
+        batch = q.shape[:-1]
+        T = self._transforms(q.reshape(-1, self.dof))
+        idx = torch.tensor([self._frame_idx[n] for n in links], device=self.device)
+        return T[idx, :, :3, 3].transpose(0, 1).reshape(*batch, len(links), 3)
+
+    def random_q(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """``(n, dof)`` configurations uniform within the limits (continuous joints in [-pi, pi])."""
+        lo = torch.where(self.bounded, self.lower, torch.full_like(self.lower, -math.pi))
+        hi = torch.where(self.bounded, self.upper, torch.full_like(self.upper, math.pi))
+        u = torch.rand(n, self.dof, generator=generator, dtype=self.dtype, device="cpu").to(self.device)
+        return lo + (hi - lo) * u
+
+    def proportions(self, n_samples: int = 4096, seed: int = 0) -> ArmProportions:
+        """The robot's arm measured from its model (never hard-coded).
+
+        Shoulder point: the shoulder landmark at home (the arm's base joints do not move it
+        on usual arms). Upper arm / forearm: the largest shoulder->elbow and elbow->EE
+        distances over home plus ``n_samples`` random in-limit configurations, i.e. the arm
+        stretched out; reach: the largest shoulder->EE distance over the same set.
+        """
+        g = torch.Generator().manual_seed(seed)
+        q = torch.cat([self.home_q()[None], self.random_q(n_samples, g)])
+        p = self.link_positions(q, [self.shoulder_link, self.elbow_link, self.ee_link])
+        s, e, h = p[:, 0], p[:, 1], p[:, 2]
+        upper = float((e - s).norm(dim=-1).max())
+        fore = float((h - e).norm(dim=-1).max())
+        reach = float((h - s).norm(dim=-1).max())
+        return ArmProportions(s[0].detach().clone(), upper, fore, reach)
+
+
+def _joint_motion(joint_type: str, axis: np.ndarray, value: float) -> np.ndarray:
+    T = np.eye(4)
+    if joint_type == "prismatic":
+        T[:3, 3] = axis * value
+        return T
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    T[:3, :3] = np.eye(3) + math.sin(value) * k + (1 - math.cos(value)) * (k @ k)
+    return T

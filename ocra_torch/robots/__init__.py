@@ -1,0 +1,140 @@
+"""Robot configurations: built-in robots by name, YAML files, or a URDF path + EE link.
+
+A robot config (one small YAML per robot, next to this file for the built-ins) names the
+URDF, the end-effector link, the human-landmark links, the chain points and the default
+loss weights. ``urdf`` is a path relative to the YAML file, an absolute path, or
+``example-robot-data://<path under its robots/ folder>`` for robots that the
+example-robot-data package installs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Mapping
+
+import torch
+
+from ..config import from_dict, load_yaml
+from ..loss import LossConfig
+from ..robot import RobotModel
+
+BUILTIN_DIR = Path(__file__).resolve().parent
+ERD_SCHEME = "example-robot-data://"
+DEFAULT_ROBOT = "rx200"
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """Everything robot-specific: which URDF, which links, which default weights."""
+
+    urdf: str
+    ee_link: str
+    name: str = ""
+    description: str = ""
+    root_link: str | None = None
+    shoulder_link: str | None = None
+    elbow_link: str | None = None
+    chain_links: tuple[str, ...] | None = None  # None: shoulder, elbow, EE
+    chain_presets: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+    fixed_joints: Mapping[str, float] = field(default_factory=dict)
+    loss: LossConfig = LossConfig()
+    base_dir: str = ""  # where a relative ``urdf`` is resolved; set by the loader
+
+    def urdf_path(self) -> Path:
+        """Resolve ``urdf`` to a file on disk."""
+        if self.urdf.startswith(ERD_SCHEME):
+            return example_robot_data_dir() / self.urdf[len(ERD_SCHEME) :]
+        p = Path(self.urdf).expanduser()
+        return p if p.is_absolute() else Path(self.base_dir or ".") / p
+
+    def chain(self, preset: str | None = None) -> tuple[str, ...] | None:
+        if preset in (None, "default"):
+            return self.chain_links
+        if preset not in self.chain_presets:
+            raise ValueError(
+                f"robot {self.name!r} has no chain preset {preset!r}; presets: {['default', *self.chain_presets]}"
+            )
+        return tuple(self.chain_presets[preset])
+
+    def build(
+        self,
+        chain: str | None = None,
+        dtype: torch.dtype = torch.float64,
+        device: str | torch.device = "cpu",
+    ) -> RobotModel:
+        """The RobotModel for this config, with the default chain or a named preset."""
+        return RobotModel(
+            self.urdf_path(),
+            self.ee_link,
+            root_link=self.root_link,
+            chain_links=self.chain(chain),
+            shoulder_link=self.shoulder_link,
+            elbow_link=self.elbow_link,
+            fixed_joints=self.fixed_joints,
+            name=self.name or None,
+            dtype=dtype,
+            device=device,
+        )
+
+
+def example_robot_data_dir() -> Path:
+    """The ``robots/`` folder that the example-robot-data wheel installs."""
+    try:
+        dist = metadata.distribution("example-robot-data")
+    except metadata.PackageNotFoundError:
+        raise FileNotFoundError(
+            "the example-robot-data package is not installed; `pip install example-robot-data` "
+            "(a dependency of ocra-torch) provides the panda, ur5 and so101 URDFs"
+        ) from None
+    path = Path(dist.locate_file("cmeel.prefix/share/example-robot-data/robots"))
+    if not path.is_dir():
+        raise FileNotFoundError(f"example-robot-data is installed but {path} is missing; reinstall it")
+    return path
+
+
+def builtin_robots() -> dict[str, Path]:
+    """Built-in robot name -> its YAML file."""
+    return {p.stem: p for p in sorted(BUILTIN_DIR.glob("*.yaml"))}
+
+
+def load_config(source: str | Path) -> RobotConfig:
+    """A RobotConfig from a built-in name or a YAML file path."""
+    builtins = builtin_robots()
+    if isinstance(source, str) and source in builtins:
+        path = builtins[source]
+    else:
+        path = Path(source)
+        if not path.is_file():
+            raise ValueError(
+                f"unknown robot {str(source)!r}: not a built-in ({', '.join(builtins)}) and not a YAML file; "
+                "for another arm pass its URDF path and EE link (--urdf PATH --ee LINK)"
+            )
+    data = load_yaml(path)
+    data.setdefault("name", path.stem)
+    if "chain_presets" in data:
+        data["chain_presets"] = {k: tuple(v) for k, v in (data["chain_presets"] or {}).items()}
+    data["base_dir"] = str(path.parent)
+    return from_dict(RobotConfig, data, where=str(path))
+
+
+def load_robot(
+    name: str | Path | None = None,
+    *,
+    urdf: str | Path | None = None,
+    ee_link: str | None = None,
+    chain: str | None = None,
+    dtype: torch.dtype = torch.float64,
+    device: str | torch.device = "cpu",
+) -> tuple[RobotModel, RobotConfig]:
+    """Load a robot by built-in name / YAML path, or from ``urdf`` + ``ee_link``."""
+    if urdf is not None:
+        if ee_link is None:
+            raise ValueError("loading a robot from a URDF needs its end-effector link name (ee_link / --ee)")
+        cfg = RobotConfig(urdf=str(Path(urdf).resolve()), ee_link=ee_link, name=Path(urdf).stem)
+    else:
+        cfg = load_config(name or DEFAULT_ROBOT)
+        if ee_link is not None:
+            cfg = RobotConfig(**{**cfg.__dict__, "ee_link": ee_link, "chain_links": None})
+    return cfg.build(chain, dtype=dtype, device=device), cfg

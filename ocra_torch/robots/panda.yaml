@@ -1,0 +1,12 @@
+# Franka Emika Panda, from the example-robot-data package.
+name: panda
+description: Franka Emika Panda, 7-DOF arm (example-robot-data)
+urdf: example-robot-data://panda_description/urdf/panda.urdf
+root_link: panda_link0
+ee_link: panda_hand_tcp
+shoulder_link: panda_link2
+elbow_link: panda_link4
+chain_links: [panda_link2, panda_link4, panda_hand_tcp]
+chain_presets:
+  detailed: [panda_link2, panda_link4, panda_link6, panda_hand_tcp]
+loss: {alpha: 0.67, beta: 0.33, gamma: 1.34}

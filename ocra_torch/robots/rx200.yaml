@@ -1,0 +1,15 @@
+# Interbotix ReactorX 200: the default robot. URDF written for ocra-torch (rx200/rx200.urdf).
+name: rx200
+description: Interbotix ReactorX 200, 5-DOF arm + gripper (built-in URDF, primitive geometry)
+urdf: rx200/rx200.urdf
+root_link: rx200/base_link
+ee_link: rx200/ee_gripper_link
+shoulder_link: rx200/upper_arm_link
+elbow_link: rx200/forearm_link
+chain_links: [rx200/upper_arm_link, rx200/forearm_link, rx200/ee_gripper_link]
+chain_presets:
+  # The list the reference (PyRoki version) ends up using, because of its chain-walk quirk.
+  reference: [rx200/shoulder_link, rx200/forearm_link, rx200/gripper_link, rx200/gripper_bar_link, rx200/ee_gripper_link]
+  # Every point where the arm's shape changes.
+  detailed: [rx200/upper_arm_link, rx200/forearm_link, rx200/wrist_link, rx200/ee_gripper_link]
+loss: {alpha: 0.67, beta: 0.33, gamma: 1.34}

@@ -1,0 +1,12 @@
+# TheRobotStudio SO-101, from the example-robot-data package.
+name: so101
+description: TheRobotStudio SO-101, 5-DOF arm + gripper (example-robot-data)
+urdf: example-robot-data://so_arm_description/urdf/so101.urdf
+root_link: base_link
+ee_link: gripper_frame_link
+shoulder_link: upper_arm_link
+elbow_link: lower_arm_link
+chain_links: [upper_arm_link, lower_arm_link, gripper_frame_link]
+chain_presets:
+  detailed: [upper_arm_link, lower_arm_link, wrist_link, gripper_frame_link]
+loss: {alpha: 0.67, beta: 0.33, gamma: 1.34}

@@ -1,0 +1,181 @@
+"""URDF parsing (pytorch-kinematics' parser) into the root -> EE path of a serial arm.
+
+The result is plain float64 numpy data, read straight from the URDF text, so the chain
+built from it is exact in float64 (pytorch-kinematics' own URDF loader goes through
+float32 and is off by about 1e-7 m).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from pytorch_kinematics.urdf_parser_py import urdf as pk_urdf
+from pytorch_kinematics.urdf_parser_py.xml_reflection import core as pk_xml_core
+
+ACTUATED_TYPES = ("revolute", "continuous", "prismatic")
+SUPPORTED_TYPES = ACTUATED_TYPES + ("fixed",)
+
+
+@dataclass(frozen=True)
+class PathJoint:
+    """One joint on the root -> EE path, with its origin as an exact float64 transform."""
+
+    name: str
+    type: str  # 'revolute' | 'continuous' | 'prismatic' | 'fixed'
+    parent: str
+    child: str
+    T_parent_joint: np.ndarray  # (4, 4) float64, origin of the joint in the parent link
+    axis: np.ndarray  # (3,) float64 unit axis in the joint frame
+    lower: float  # rad or m; -inf where unbounded
+    upper: float
+    velocity: float  # rad/s or m/s; inf where the URDF gives none
+    mimic: tuple[str, float, float] | None  # (source joint, multiplier, offset)
+
+
+@dataclass(frozen=True)
+class ArmPath:
+    """The kinematic path of a URDF from ``root_link`` to ``ee_link``."""
+
+    robot_name: str
+    source: str  # file path or '<string>'
+    root_link: str
+    ee_link: str
+    joints: tuple[PathJoint, ...]  # in order from the root
+    all_links: tuple[str, ...]
+    all_joints: dict[str, tuple[str, tuple[str, float, float] | None]]  # name -> (type, mimic)
+
+    @property
+    def links(self) -> tuple[str, ...]:
+        return (self.root_link,) + tuple(j.child for j in self.joints)
+
+
+def origin_matrix(xyz, rpy) -> np.ndarray:
+    """URDF origin (xyz, rpy fixed-axis X-Y-Z) -> 4x4 float64 transform."""
+    x, y, z = (0.0, 0.0, 0.0) if xyz is None else (float(v) for v in xyz)
+    r, p, w = (0.0, 0.0, 0.0) if rpy is None else (float(v) for v in rpy)
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(w), math.sin(w)
+    T = np.eye(4)
+    T[:3, :3] = [
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ]
+    T[:3, 3] = (x, y, z)
+    return T
+
+
+def parse_urdf(text: str, source: str = "<string>") -> pk_urdf.Robot:
+    """Parse URDF text with pytorch-kinematics' parser; parser chatter is kept off stderr."""
+    messages: list[str] = []
+    previous = pk_xml_core.on_error
+    pk_xml_core.on_error = messages.append
+    try:
+        robot = pk_urdf.URDF.from_xml_string(text.encode("utf-8"))
+    except Exception as exc:  # the parser raises many kinds (XML, assertion, key errors)
+        raise ValueError(
+            f"could not parse URDF {source}: {type(exc).__name__}: {exc}. "
+            "Check that it is a complete URDF file (expand .xacro files with xacro first)."
+        ) from None
+    finally:
+        pk_xml_core.on_error = previous
+    if not robot.links:
+        raise ValueError(f"could not parse URDF {source}: it defines no <link>")
+    return robot
+
+
+def read_urdf_text(urdf: str | Path) -> tuple[str, str]:
+    """(text, source) from a path or from URDF text itself (a string starting with '<')."""
+    if isinstance(urdf, str) and urdf.lstrip().startswith("<"):
+        return urdf, "<string>"
+    path = Path(urdf)
+    if not path.is_file():
+        raise FileNotFoundError(f"URDF file not found: {path}")
+    return path.read_text(), str(path)
+
+
+def arm_path(urdf: str | Path, ee_link: str, root_link: str | None = None) -> ArmPath:
+    """Extract the root -> EE path of ``urdf`` (a file path or URDF text).
+
+    Raises ValueError naming the problem and the fix for an unknown link, an EE that is
+    not below the root, an unsupported joint type on the path, or a path with no
+    actuated joint.
+    """
+    text, source = read_urdf_text(urdf)
+    robot = parse_urdf(text, source)
+    links = tuple(link.name for link in robot.links)
+    known = set(links)
+    for role, name in (("end-effector", ee_link), ("root", root_link)):
+        if name is not None and name not in known:
+            raise ValueError(
+                f"unknown {role} link {name!r} in {source}; links are: {', '.join(links)}"
+            )
+    roots = [name for name in links if name not in robot.parent_map]
+    if root_link is None:
+        if len(roots) != 1:
+            raise ValueError(f"{source} has {len(roots)} root links {roots}; pass root_link explicitly")
+        root_link = roots[0]
+
+    chain: list[pk_urdf.Joint] = []
+    link = ee_link
+    while link != root_link:
+        if link not in robot.parent_map:
+            raise ValueError(
+                f"no path from root link {root_link!r} to end-effector link {ee_link!r} in {source}: "
+                f"{ee_link!r} is not below {root_link!r}. Choose a root link that is an ancestor of the EE "
+                f"(the URDF root is {roots[0] if roots else '?'!r})."
+            )
+        joint_name, parent = robot.parent_map[link]
+        chain.append(robot.joint_map[joint_name])
+        link = parent
+    chain.reverse()
+
+    path_joints = []
+    for j in chain:
+        if j.type not in SUPPORTED_TYPES:
+            raise ValueError(
+                f"joint {j.name!r} on the path to {ee_link!r} in {source} has type {j.type!r}; "
+                f"only {', '.join(SUPPORTED_TYPES)} joints are supported on an arm path"
+            )
+        axis = np.array([1.0, 0.0, 0.0] if j.axis is None else [float(a) for a in j.axis])
+        if j.type != "fixed":
+            n = np.linalg.norm(axis)
+            if not n > 0:
+                raise ValueError(f"joint {j.name!r} in {source} has a zero axis")
+            axis = axis / n
+        lower, upper, velocity = -math.inf, math.inf, math.inf
+        if j.limit is not None:
+            if j.type in ("revolute", "prismatic"):
+                lower = float(j.limit.lower) if j.limit.lower is not None else 0.0
+                upper = float(j.limit.upper) if j.limit.upper is not None else 0.0
+            if j.limit.velocity is not None and float(j.limit.velocity) > 0:
+                velocity = float(j.limit.velocity)
+        if lower > upper:
+            raise ValueError(f"joint {j.name!r} in {source} has lower limit {lower} > upper {upper}")
+        mimic = None
+        if j.mimic is not None:
+            mimic = (
+                j.mimic.joint,
+                1.0 if j.mimic.multiplier is None else float(j.mimic.multiplier),
+                0.0 if j.mimic.offset is None else float(j.mimic.offset),
+            )
+        origin = j.origin
+        T = origin_matrix(origin.xyz if origin else None, origin.rpy if origin else None)
+        path_joints.append(
+            PathJoint(j.name, j.type, j.parent, j.child, T, axis, lower, upper, velocity, mimic)
+        )
+    if not any(pj.type in ACTUATED_TYPES for pj in path_joints):
+        raise ValueError(
+            f"end-effector link {ee_link!r} in {source} has no actuated joint between it and root "
+            f"{root_link!r}; pick an EE link further down the arm"
+        )
+    all_joints = {
+        j.name: (
+            j.type,
+            None if j.mimic is None else (j.mimic.joint, j.mimic.multiplier or 1.0, j.mimic.offset or 0.0),
+        )
+        for j in robot.joints
+    }
+    return ArmPath(robot.name or "", source, root_link, ee_link, tuple(path_joints), links, all_joints)

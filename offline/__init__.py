@@ -1,0 +1,1 @@
+"""Batch retargeting of recorded motion datasets (installed as ``ocra_torch.offline``)."""

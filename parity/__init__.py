@@ -1,0 +1,1 @@
+"""The JAX/PyRoki reference retargeter and the parity suite (installed as ``ocra_torch.parity``)."""
