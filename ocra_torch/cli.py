@@ -58,6 +58,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         device=args.device,
         batch_sizes=tuple(int(b) for b in args.batch_sizes.split(",")),
         stream_frames=args.frames,
+        cold_frames=args.cold_frames,
     )
     run_bench(cfg, json_path=args.json)
     return 0
@@ -87,6 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
     p.add_argument("--batch-sizes", default="1,64,1024,8192", help="batch sizes for throughput and FK timing")
     p.add_argument("--frames", type=int, default=300, help="frames of the warm-started stream (default 300)")
+    p.add_argument("--cold-frames", type=int, default=100, help="random targets for the cold SLSQP run (default 100)")
     p.add_argument("--json", default=None, help="also write the numbers to this JSON file")
     p.set_defaults(func=cmd_bench)
     return parser

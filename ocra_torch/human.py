@@ -52,7 +52,7 @@ class HumanFrames:
         device: str | torch.device = "cpu",
     ) -> "HumanFrames":
         """Build from anything array-like (lists, numpy, tensors)."""
-        t = lambda a: torch.as_tensor(np.asarray(a) if not torch.is_tensor(a) else a, dtype=dtype, device=device)  # noqa: E731
+        t = lambda a: torch.as_tensor(np.array(a) if not torch.is_tensor(a) else a, dtype=dtype, device=device)  # noqa: E731
         return cls(t(shoulder), t(elbow), t(hand), t(quat_xyzw), side)
 
     @property

@@ -22,7 +22,7 @@ from typing import NamedTuple
 
 import torch
 
-from .rotations import matrix_to_quat_wxyz, quat_conj_wxyz, quat_mul_wxyz, quat_xyzw_to_wxyz, safe_norm
+from .rotations import matrix_to_quat_wxyz, quat_conj_wxyz, quat_mul_wxyz, quat_xyzw_to_wxyz, safe_norm, safe_sqrt
 
 LOSS_KINDS = ("exact", "reference")
 
@@ -44,8 +44,8 @@ class LossConfig:
         for name in ("alpha", "beta", "gamma"):
             if not (getattr(self, name) >= 0 and math.isfinite(getattr(self, name))):
                 raise ValueError(f"loss weight {name} must be finite and >= 0, got {getattr(self, name)}")
-        if not self.softmin_k_per_m > 0:
-            raise ValueError(f"softmin_k_per_m must be > 0, got {self.softmin_k_per_m}")
+        if not (self.softmin_k_per_m > 0 and math.isfinite(self.softmin_k_per_m)):
+            raise ValueError(f"softmin_k_per_m must be finite and > 0, got {self.softmin_k_per_m}")
         if not self.softmin_power >= 1:
             raise ValueError(f"softmin_power must be >= 1, got {self.softmin_power}")
 
@@ -69,8 +69,8 @@ def segment_distances(p: torch.Tensor, P: torch.Tensor) -> torch.Tensor:
     u = (P[..., 1:, :] - P[..., :-1, :]).unsqueeze(-3)
     ap = p.unsqueeze(-2) - a  # (*b, n, m-1, 3)
     uu = (u * u).sum(-1)
-    long = uu > 1e-6
-    t = torch.where(long, ((ap * u).sum(-1) / torch.where(long, uu, torch.ones_like(uu))).clamp(0.0, 1.0), 0.0)
+    short = uu <= 1e-6  # written so that a NaN segment stays NaN
+    t = torch.where(short, 0.0, ((ap * u).sum(-1) / torch.where(short, torch.ones_like(uu), uu)).clamp(0.0, 1.0))
     return safe_norm(ap - t.unsqueeze(-1) * u)
 
 
@@ -87,8 +87,8 @@ def softmin_exact(d: torch.Tensor, power: float) -> torch.Tensor:
     ``m > 0`` and finite (with finite gradients) when distances reach 0.
     """
     m = d.min(dim=-1, keepdim=True).values
-    pos = d > 0
-    r = torch.where(pos, m / torch.where(pos, d, torch.ones_like(d)), torch.ones_like(d))
+    zero = d == 0
+    r = torch.where(zero, torch.ones_like(d), m / torch.where(zero, torch.ones_like(d), d))
     return m.squeeze(-1) * (r**power).sum(-1) ** (-1.0 / power)
 
 
@@ -139,8 +139,7 @@ def ocra_terms(
     if cfg.kind == "reference":
         v = torch.sqrt(v2.clamp(min=1e-12))
     else:
-        nz = v2 > 0
-        v = torch.where(nz, torch.sqrt(torch.where(nz, v2, torch.ones_like(v2))), torch.zeros_like(v2))
+        v = safe_sqrt(v2)
     eps_o = 2.0 * torch.atan2(v, Qd[..., 0].abs()) / math.pi
 
     eps_ee = safe_norm(R[..., -1, :] - H[..., 2, :]) / length

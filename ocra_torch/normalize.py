@@ -25,13 +25,10 @@ MODES = ("direction", "uniform", "metric")
 @dataclass(frozen=True)
 class NormalizeConfig:
     mode: str = "direction"
-    reach_margin: float = 1.0  # frames whose hand is beyond margin * reach fail the reach check
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"normalisation mode {self.mode!r} is not one of {MODES}")
-        if not self.reach_margin > 0:
-            raise ValueError(f"reach_margin must be > 0, got {self.reach_margin}")
 
 
 def _unit(v: torch.Tensor) -> torch.Tensor:
@@ -58,6 +55,9 @@ def normalize_to_robot(frames: HumanFrames, arm: ArmProportions, cfg: NormalizeC
 
 
 def within_reach(targets: HumanFrames, arm: ArmProportions, margin: float = 1.0) -> torch.Tensor:
-    """``(*batch,)`` bool: the target hand is no farther from the robot shoulder than margin * reach."""
+    """``(*batch,)`` bool: the target hand is no farther from the robot shoulder than margin * reach.
+
+    A 1 nm tolerance absorbs rounding, so a straight arm of exactly the robot's length passes.
+    """
     s0 = arm.p_root_shoulder.to(dtype=targets.p_hand_m.dtype, device=targets.p_hand_m.device)
-    return (targets.p_hand_m - s0).norm(dim=-1) <= margin * arm.reach_m
+    return (targets.p_hand_m - s0).norm(dim=-1) <= margin * arm.reach_m + 1e-9

@@ -19,6 +19,7 @@ import torch
 
 from .human import HumanFrames
 from .loss import LossConfig
+from .normalize import within_reach
 from .objective import ocra_loss
 from .robot import RobotModel
 from .solvers.lbfgs import LbfgsConfig, lbfgs_multistart
@@ -36,11 +37,15 @@ class RetargeterConfig:
     stale_after_s: float = 0.5  # a gap between good frames longer than this counts as a lost stream
     max_speed_scale: float | None = 1.0  # per-step limit: scale * URDF joint velocity; None disables it
     default_dt_s: float = 1.0 / 30.0  # step used for the rate limit when frames carry no time
-    reach_margin: float = 1.0  # a hand beyond margin * the robot's reach is not sent to the solver
+    # A hand beyond margin * the robot's reach is not sent to the solver. 5 % slack: arms whose
+    # offsets keep them from straightening fully (UR5) still take a straight human arm.
+    reach_margin: float = 1.05
 
     def __post_init__(self) -> None:
         if self.warm_solver not in WARM_SOLVERS:
             raise ValueError(f"warm_solver must be one of {WARM_SOLVERS}, got {self.warm_solver!r}")
+        if not self.reach_margin > 0:
+            raise ValueError(f"reach_margin must be > 0, got {self.reach_margin}")
         if self.max_speed_scale is not None and not self.max_speed_scale > 0:
             raise ValueError(f"max_speed_scale must be > 0 or None, got {self.max_speed_scale}")
 
@@ -108,8 +113,8 @@ class Retargeter:
         problems = [what for what, mask in target.problems() if bool(mask)]
         if problems:
             return self._fail(f"invalid input: {problems[0]}", t0)
-        dist = float((target.p_hand_m - self._arm.p_root_shoulder).norm())
-        if dist > self.cfg.reach_margin * self._arm.reach_m:
+        if not bool(within_reach(target, self._arm, self.cfg.reach_margin)):
+            dist = float((target.p_hand_m - self._arm.p_root_shoulder).norm())
             return self._fail(
                 f"unreachable: hand {dist:.3f} m from the robot shoulder, reach {self._arm.reach_m:.3f} m", t0
             )

@@ -301,21 +301,50 @@ class RobotModel:
         return lo + (hi - lo) * u
 
     def proportions(self, n_samples: int = 4096, seed: int = 0) -> ArmProportions:
-        """The robot's arm measured from its model (never hard-coded).
+        """The robot's arm measured from its model (never hard-coded); cached per model.
 
         Shoulder point: the shoulder landmark at home (the arm's base joints do not move it
-        on usual arms). Upper arm / forearm: the largest shoulder->elbow and elbow->EE
-        distances over home plus ``n_samples`` random in-limit configurations, i.e. the arm
-        stretched out; reach: the largest shoulder->EE distance over the same set.
+        on usual arms). Upper arm, forearm, reach: the largest shoulder->elbow, elbow->EE
+        and shoulder->EE distances over the joint range, i.e. the arm stretched out; each is
+        found from the best of home plus ``n_samples`` random in-limit configurations and
+        refined by a bounded local maximisation (L-BFGS-B), so it is not a sampling
+        underestimate.
         """
+        key = (n_samples, seed)
+        cache = self.__dict__.setdefault("_proportions_cache", {})
+        if key not in cache:
+            cache[key] = self._measure_proportions(n_samples, seed)
+        return cache[key]
+
+    def _measure_proportions(self, n_samples: int, seed: int) -> ArmProportions:
+        from scipy.optimize import minimize
+
+        m = self.to(torch.float64, "cpu") if (self.dtype, self.device.type) != (torch.float64, "cpu") else self
         g = torch.Generator().manual_seed(seed)
-        q = torch.cat([self.home_q()[None], self.random_q(n_samples, g)])
-        p = self.link_positions(q, [self.shoulder_link, self.elbow_link, self.ee_link])
-        s, e, h = p[:, 0], p[:, 1], p[:, 2]
-        upper = float((e - s).norm(dim=-1).max())
-        fore = float((h - e).norm(dim=-1).max())
-        reach = float((h - s).norm(dim=-1).max())
-        return ArmProportions(s[0].detach().clone(), upper, fore, reach)
+        q = torch.cat([m.home_q()[None], m.random_q(n_samples, g)])
+        links = [m.shoulder_link, m.elbow_link, m.ee_link]
+        p = m.link_positions(q, links)
+        pairs = {"upper": (0, 1), "fore": (1, 2), "reach": (0, 2)}
+        bounds = [
+            (lo if math.isfinite(lo) else None, hi if math.isfinite(hi) else None)
+            for lo, hi in zip(m.lower_np, m.upper_np)
+        ]
+        best = {}
+        for name, (i, j) in pairs.items():
+            d = (p[:, j] - p[:, i]).norm(dim=-1)
+            k = int(d.argmax())
+
+            def neg_dist(x: np.ndarray, i=i, j=j) -> tuple[float, np.ndarray]:
+                qq = torch.tensor(x, requires_grad=True)
+                pp = m.link_positions(qq, links)
+                dist = (pp[j] - pp[i]).norm()
+                (grad,) = torch.autograd.grad(dist, qq)
+                return -float(dist.detach()), -grad.numpy()
+
+            res = minimize(neg_dist, q[k].numpy(), jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": 100})
+            best[name] = max(float(d[k]), -float(res.fun))
+        shoulder = p[0, 0].to(dtype=self.dtype, device=self.device)
+        return ArmProportions(shoulder, best["upper"], best["fore"], best["reach"])
 
 
 def _joint_motion(joint_type: str, axis: np.ndarray, value: float) -> np.ndarray:

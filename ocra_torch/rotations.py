@@ -100,10 +100,17 @@ def rpy_to_matrix(rpy: torch.Tensor) -> torch.Tensor:
 
 
 def safe_norm(v: torch.Tensor, dim: int = -1) -> torch.Tensor:
-    """Euclidean norm whose value is exact and whose gradient is 0 (not NaN) at v = 0."""
-    sq = (v * v).sum(dim)
-    nz = sq > 0
-    return torch.where(nz, torch.sqrt(torch.where(nz, sq, torch.ones_like(sq))), torch.zeros_like(sq))
+    """Euclidean norm whose value is exact and whose gradient is 0 (not NaN) at v = 0.
+
+    NaN inputs give NaN (a bad landmark must never turn into a distance of 0).
+    """
+    return safe_sqrt((v * v).sum(dim))
+
+
+def safe_sqrt(x: torch.Tensor) -> torch.Tensor:
+    """sqrt(x) for x >= 0 with gradient 0 (not inf/NaN) at x = 0; NaN stays NaN."""
+    zero = x == 0
+    return torch.where(zero, torch.zeros_like(x), torch.sqrt(torch.where(zero, torch.ones_like(x), x)))
 
 
 def matrix_to_quat_xyzw_np(R) -> np.ndarray:

@@ -38,7 +38,8 @@ class LbfgsConfig:
     max_iter: int = 200
     history: int = 8
     gtol: float = 1e-10  # converged when max |dL/dz| is below this
-    ftol_rel: float = 1e-12  # ... or an accepted step lowers the loss by less than this, relatively
+    ftol_rel: float = 1e-10  # ... or an accepted step lowers the loss by less than ftol_rel |f| + ftol_abs
+    ftol_abs: float = 1e-14  # ... or the loss is below this (a match to ~1e-7 of the arm length)
     c1: float = 1e-4  # Armijo constant
     backtrack: float = 0.3  # step shrink factor after a rejected trial
     initial_step: float = 0.1  # length in z of the first (steepest-descent) step
@@ -149,6 +150,12 @@ def lbfgs_multistart(
             (g,) = torch.autograd.grad(f.sum(), z)
         return f.detach(), g
 
+    def initial_gamma(f: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
+        # Before any curvature pair: the step 2 f / |g|^2 along -g (exact for a quadratic
+        # whose minimum is 0, which an exact match is), at most ``initial_step`` long.
+        gg = (g * g).sum(-1).clamp(min=1e-300)
+        return torch.minimum(2 * f.clamp(min=0) / gg, cfg.initial_step / gg.sqrt())
+
     z = rp.z(q0).reshape(B * K, n)
     f, g = evaluate(z)
     N = z.shape[0]
@@ -156,7 +163,7 @@ def lbfgs_multistart(
     S = torch.zeros(M, N, n, dtype=z.dtype, device=z.device)
     Y = torch.zeros_like(S)
     rho = torch.zeros(M, N, dtype=z.dtype, device=z.device)
-    gamma = cfg.initial_step / g.norm(dim=-1).clamp(min=1e-12)
+    gamma = initial_gamma(f, g)
     alpha = torch.ones(N, dtype=z.dtype, device=z.device)
     active = torch.isfinite(f)
     f_mark = f.clone()
@@ -208,17 +215,19 @@ def lbfgs_multistart(
         yy = (y * y).sum(-1)
         gamma = torch.where(pair, sy / torch.where(pair, yy, torch.ones_like(yy)), gamma)
 
-        small_gain = accept & ((f - f_t) <= cfg.ftol_rel * f.abs().clamp(min=1e-30))
+        small_gain = accept & ((f - f_t) <= cfg.ftol_rel * f.abs() + cfg.ftol_abs)
         z = torch.where(accept[:, None], z_t, z)
         f = torch.where(accept, f_t, f)
         g = torch.where(accept[:, None], g_t, g)
         alpha = torch.where(accept, torch.ones_like(alpha), alpha * cfg.backtrack)
-        # A problem whose step has collapsed restarts from steepest descent without history.
+        # A problem whose step has collapsed restarts from steepest descent without history;
+        # if even steepest descent cannot make progress, it is at a (numerical) minimum.
         stuck = alpha < 1e-10
+        at_floor = stuck & ~(rho != 0).any(0)
         rho = torch.where(stuck[None], 0.0, rho)
-        gamma = torch.where(stuck, cfg.initial_step / g.norm(dim=-1).clamp(min=1e-12), gamma)
+        gamma = torch.where(stuck, initial_gamma(f, g), gamma)
         alpha = torch.where(stuck, torch.ones_like(alpha), alpha)
-        active = active & ~small_gain & ~(g.abs().amax(-1) < cfg.gtol)
+        active = active & ~small_gain & ~at_floor & ~(g.abs().amax(-1) < cfg.gtol) & ~(f <= cfg.ftol_abs)
         if cfg.restart_every and it % cfg.restart_every == 0 and it + cfg.restart_every <= cfg.max_iter:
             # Starts stuck in a worse basin than their frame's best get a fresh random start.
             fb = f.view(B, K).min(dim=1).values
@@ -231,7 +240,7 @@ def lbfgs_multistart(
             f = torch.where(redo, f_new, f)
             g = torch.where(redo[:, None], g_new, g)
             rho = torch.where(redo[None], 0.0, rho)
-            gamma = torch.where(redo, cfg.initial_step / g.norm(dim=-1).clamp(min=1e-12), gamma)
+            gamma = torch.where(redo, initial_gamma(f, g), gamma)
             alpha = torch.where(redo, torch.ones_like(alpha), alpha)
             active = active | (redo & torch.isfinite(f))
             f_mark = f.clone()

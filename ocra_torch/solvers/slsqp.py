@@ -80,7 +80,7 @@ class SlsqpSolver:
         f = ocra_loss(self.model, q, self._target, self.loss_cfg).total
         (g,) = torch.autograd.grad(f, q)
         q.requires_grad_(False)
-        fv = float(f)
+        fv = float(f.detach())
         if not math.isfinite(fv):
             fv = self.cfg.nonfinite_loss
         gn = g.numpy()

@@ -1,0 +1,82 @@
+"""The ``ocra`` command: demo files, robots list, bench JSON, help and errors."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from ocra_torch.cli import main
+from ocra_torch.robots import load_robot
+from ocra_torch.trajectory import read_npz
+
+
+def test_help_lists_subcommands():
+    out = subprocess.run([sys.executable, "-m", "ocra_torch.cli", "--help"], capture_output=True, text=True, check=True)
+    for cmd in ("demo", "robots", "bench"):
+        assert cmd in out.stdout
+
+
+def test_robots_lists_builtins(capsys):
+    assert main(["robots"]) == 0
+    out = capsys.readouterr().out
+    for name in ("rx200", "panda", "ur5", "so101"):
+        assert name in out
+    assert "waist, shoulder, elbow, wrist_angle, wrist_rotate" in out
+
+
+def test_demo_writes_a_real_trajectory(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path), "--duration", "3"]) == 0
+    out = capsys.readouterr().out
+    npz, csv_path = tmp_path / "demo_rx200.npz", tmp_path / "demo_rx200.csv"
+    assert str(npz) in out and str(csv_path) in out
+    tr = read_npz(npz)
+    assert tr.joint_names == ("waist", "shoulder", "elbow", "wrist_angle", "wrist_rotate")
+    assert len(tr.t_s) == 90 and tr.valid.all()
+    np.testing.assert_allclose(np.diff(tr.t_s), 1 / 30, atol=1e-9)
+    # Joint limits hold and the motion is a motion (not a constant pose).
+    model, _ = load_robot("rx200")
+    assert np.all(tr.q_rad >= model.lower_np) and np.all(tr.q_rad <= model.upper_np)
+    assert np.ptp(tr.q_rad, axis=0).max() > 0.3
+    # The printed EE median is the file's.
+    assert f"{np.median(tr.ee_error_m) * 1e3:.2f} mm" in out
+    rows = list(csv.reader(csv_path.open()))
+    assert rows[0][:2] == ["t_s", "valid"] and rows[0][-1] == "ee_error_m" and len(rows) == 91
+
+
+def test_demo_other_robot_and_reference_loss(tmp_path, capsys):
+    assert main(["demo", "--robot", "panda", "--out", str(tmp_path), "--duration", "1", "--loss", "reference"]) == 0
+    assert read_npz(tmp_path / "demo_panda.npz").q_rad.shape == (30, 7)
+
+
+def test_unknown_robot_is_a_clear_error(tmp_path, capsys):
+    assert main(["demo", "--robot", "nosuchbot", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "unknown robot 'nosuchbot'" in err and "rx200" in err
+
+
+def test_bench_json_has_every_section(tmp_path, capsys):
+    path = tmp_path / "bench.json"
+    assert main(["bench", "--robots", "rx200", "--batch-sizes", "1,8", "--frames", "5", "--cold-frames", "5", "--json", str(path)]) == 0
+    data = json.loads(path.read_text())
+    r = data["robots"]["rx200"]
+    assert set(r["stream"]) == {"slsqp", "lbfgs_k1", "lbfgs_k8", "lbfgs_k32"}
+    assert set(r["batch"]) == {"1", "8"} and set(r["fk_grad"]) == {"1", "8"}
+    for v in r["stream"].values():
+        assert v["median_ms"] > 0 and v["p99_ms"] >= v["median_ms"]
+    assert all(v["frames_per_s"] > 0 for v in r["batch"].values())
+    assert 0 <= r["cold_slsqp"]["accepted"] <= 1
+    assert "frames/s" in capsys.readouterr().out
+
+
+def test_no_command_prints_help_and_fails(capsys):
+    assert main([]) == 2
+    assert "demo" in capsys.readouterr().out
+
+
+def test_bad_option_value_exits_nonzero():
+    with pytest.raises(SystemExit) as exc:
+        main(["demo", "--loss", "nope"])
+    assert exc.value.code == 2

@@ -1,0 +1,258 @@
+"""Tests for ocra_torch.human (HumanFrames: shapes, construction, mirroring, validation)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from ocra_torch.human import HumanFrames
+from ocra_torch.rotations import quat_wxyz_to_matrix, quat_xyzw_to_wxyz
+
+F64 = torch.float64
+M = np.diag([1.0, -1.0, 1.0])
+
+
+def make(batch=(4,), seed=0) -> HumanFrames:
+    g = torch.Generator().manual_seed(seed)
+    s = torch.randn(*batch, 3, generator=g, dtype=F64)
+    e = s + 0.3 * torch.randn(*batch, 3, generator=g, dtype=F64)
+    h = e + 0.25 * torch.randn(*batch, 3, generator=g, dtype=F64)
+    q = torch.randn(*batch, 4, generator=g, dtype=F64)
+    return HumanFrames(s, e, h, q / q.norm(dim=-1, keepdim=True))
+
+
+def rotmat_xyzw(q: torch.Tensor) -> np.ndarray:
+    return quat_wxyz_to_matrix(quat_xyzw_to_wxyz(q)).numpy()
+
+
+# --------------------------------------------------------------------------- shapes and construction
+def test_shapes_and_batch():
+    f = make((2, 3))
+    assert f.batch_shape == (2, 3)
+    assert len(f) == 2
+    assert f.side == "right"
+
+
+@pytest.mark.parametrize(
+    "shapes",
+    [
+        dict(s=(4, 3), e=(4, 3), h=(3, 3), q=(4, 4)),  # batch mismatch
+        dict(s=(4, 3), e=(4, 3), h=(4, 3), q=(5, 4)),  # quaternion batch mismatch
+        dict(s=(4, 2), e=(4, 3), h=(4, 3), q=(4, 4)),  # not 3-vectors
+        dict(s=(4, 3), e=(4, 3), h=(4, 3), q=(4, 3)),  # quaternion not 4-vector
+        dict(s=(4, 3), e=(2, 4, 3), h=(4, 3), q=(4, 4)),  # broadcastable is not enough
+        dict(s=(3,), e=(3,), h=(3,), q=(4, 4)),
+    ],
+)
+def test_mismatched_shapes_raise(shapes):
+    z = lambda k: torch.zeros(shapes[k], dtype=F64)  # noqa: E731
+    with pytest.raises(ValueError, match="batch|positions"):
+        HumanFrames(z("s"), z("e"), z("h"), z("q"))
+
+
+def test_bad_side_raises():
+    f = make((1,))
+    with pytest.raises(ValueError, match="side"):
+        HumanFrames(f.p_shoulder_m, f.p_elbow_m, f.p_hand_m, f.quat_hand_xyzw, side="middle")
+
+
+def test_from_arrays_lists_numpy_tensors():
+    s, e, h, q = [0.0, 0.0, 0.0], [0.3, 0.0, 0.0], [0.3, 0.2, 0.0], [0.0, 0.0, 0.0, 1.0]
+    a = HumanFrames.from_arrays(s, e, h, q)
+    b = HumanFrames.from_arrays(np.array(s), np.array(e), np.array(h), np.array(q), side="left")
+    c = HumanFrames.from_arrays(torch.tensor(s), torch.tensor(e), torch.tensor(h), torch.tensor(q), dtype=torch.float32)
+    for f in (a, b):
+        assert f.p_hand_m.dtype == F64 and f.quat_hand_xyzw.dtype == F64
+        assert f.batch_shape == ()
+        np.testing.assert_array_equal(f.p_hand_m.numpy(), h)
+        np.testing.assert_array_equal(f.quat_hand_xyzw.numpy(), q)
+    assert a.side == "right" and b.side == "left"
+    assert c.p_elbow_m.dtype == torch.float32
+    np.testing.assert_array_equal(c.p_elbow_m.numpy(), np.float32(e))
+    batched = HumanFrames.from_arrays([s, s], [e, e], [h, h], [q, q])
+    assert batched.batch_shape == (2,)
+    with pytest.raises(ValueError):
+        HumanFrames.from_arrays([s, s], [e], [h, h], [q, q])
+
+
+def test_indexing():
+    f = make((5,))
+    one = f[2]
+    assert one.batch_shape == ()
+    for name in ("p_shoulder_m", "p_elbow_m", "p_hand_m", "quat_hand_xyzw"):
+        np.testing.assert_array_equal(getattr(one, name).numpy(), getattr(f, name)[2].numpy())
+    part = f[1:4]
+    assert part.batch_shape == (3,)
+    np.testing.assert_array_equal(part.p_hand_m.numpy(), f.p_hand_m[1:4].numpy())
+    mask = torch.tensor([True, False, True, False, True])
+    sel = f[mask]
+    assert sel.batch_shape == (3,)
+    np.testing.assert_array_equal(sel.quat_hand_xyzw.numpy(), f.quat_hand_xyzw[[0, 2, 4]].numpy())
+    left = HumanFrames(f.p_shoulder_m, f.p_elbow_m, f.p_hand_m, f.quat_hand_xyzw, side="left")
+    assert left[0].side == "left"
+    f2 = make((2, 3))
+    np.testing.assert_array_equal(f2[1, 2].p_elbow_m.numpy(), f2.p_elbow_m[1, 2].numpy())
+
+
+@pytest.mark.parametrize("dim, expected", [(0, (1, 4)), (1, (4, 1)), (-1, (4, 1)), (-2, (1, 4))])
+def test_unsqueeze_counts_batch_axes(dim, expected):
+    f = make((4,))
+    u = f.unsqueeze(dim)
+    assert u.batch_shape == expected
+    assert u.p_hand_m.shape == (*expected, 3)
+    assert u.quat_hand_xyzw.shape == (*expected, 4)
+    np.testing.assert_array_equal(u.p_hand_m.reshape(4, 3).numpy(), f.p_hand_m.numpy())
+    np.testing.assert_array_equal(u.quat_hand_xyzw.reshape(4, 4).numpy(), f.quat_hand_xyzw.numpy())
+
+
+def test_to_dtype():
+    f = make((3,)).to(dtype=torch.float32)
+    assert f.p_shoulder_m.dtype == torch.float32 and f.quat_hand_xyzw.dtype == torch.float32
+
+
+# --------------------------------------------------------------------------- mirroring
+def test_mirrored_positions_side_and_involution():
+    f = make((6,))
+    m = f.mirrored()
+    assert m.side == "left" and m.mirrored().side == "right"
+    for name in ("p_shoulder_m", "p_elbow_m", "p_hand_m"):
+        a, b = getattr(f, name).numpy(), getattr(m, name).numpy()
+        np.testing.assert_array_equal(b[:, 1], -a[:, 1])
+        np.testing.assert_array_equal(b[:, [0, 2]], a[:, [0, 2]])
+    mm = m.mirrored()
+    for name in ("p_shoulder_m", "p_elbow_m", "p_hand_m", "quat_hand_xyzw"):
+        np.testing.assert_array_equal(getattr(mm, name).numpy(), getattr(f, name).numpy())
+
+
+def test_mirrored_rotation_is_M_R_M():
+    f = make((20,), seed=3)
+    R = rotmat_xyzw(f.quat_hand_xyzw)
+    Rm = rotmat_xyzw(f.mirrored().quat_hand_xyzw)
+    np.testing.assert_allclose(Rm, M @ R @ M, atol=1e-14)
+    # Still a proper rotation, and not the original one (the mirror really acts).
+    np.testing.assert_allclose(np.linalg.det(Rm), 1.0, atol=1e-12)
+    assert np.abs(Rm - R).max() > 1e-3
+
+
+def test_mirrored_hand_frame_is_reflected_frame():
+    # A hand frame 40 deg about z, at a point with y > 0; the mirrored frame is -40 deg about z.
+    a = math.radians(40)
+    f = HumanFrames.from_arrays([0, 0.1, 0], [0.3, 0.2, 0], [0.5, 0.3, 0.1], [0, 0, math.sin(a / 2), math.cos(a / 2)])
+    m = f.mirrored()
+    np.testing.assert_allclose(m.quat_hand_xyzw.numpy(), [0, 0, -math.sin(a / 2), math.cos(a / 2)], atol=1e-15)
+    np.testing.assert_array_equal(m.p_hand_m.numpy(), [0.5, -0.3, 0.1])
+
+
+# --------------------------------------------------------------------------- validation
+def good_arm() -> dict:
+    return dict(
+        s=[0.0, 0.0, 0.0], e=[0.3, 0.0, 0.0], h=[0.3, 0.25, 0.0], q=[0.0, 0.0, 0.0, 1.0]
+    )
+
+
+def batch_with(frame: int, **bad) -> HumanFrames:
+    """A batch of 4 good frames (distinct) in which ``frame`` gets the fields in ``bad``."""
+    g = good_arm()
+    rows = {k: [list(np.add(v, 0.01 * i)) if k != "q" else list(v) for i in range(4)] for k, v in g.items()}
+    for k, v in bad.items():
+        rows[k][frame] = v
+    return HumanFrames.from_arrays(rows["s"], rows["e"], rows["h"], rows["q"])
+
+
+def test_good_batch_is_valid():
+    f = batch_with(0)
+    assert f.valid_mask().tolist() == [True] * 4
+    f.check()  # does not raise
+    assert all(not bool(m.any()) for _, m in f.problems())
+    single = HumanFrames.from_arrays(**dict(zip(["shoulder", "elbow", "hand", "quat_xyzw"], good_arm().values())))
+    assert single.valid_mask().shape == () and bool(single.valid_mask())
+    single.check()
+
+
+NAN, INF = float("nan"), float("inf")
+CASES = [
+    ("nan_shoulder", dict(s=[0.0, NAN, 0.0]), "non-finite"),
+    ("nan_hand", dict(h=[NAN, NAN, NAN]), "non-finite"),
+    ("inf_elbow", dict(e=[INF, 0.0, 0.0]), "non-finite"),
+    ("neg_inf_hand", dict(h=[0.3, -INF, 0.0]), "non-finite"),
+    ("nan_quat", dict(q=[0.0, 0.0, NAN, 1.0]), "non-finite"),
+    ("zero_upper_arm", dict(e=[0.02, 0.02, 0.02]), "zero-length upper arm"),  # e == s of frame 2
+    ("zero_forearm", dict(h=[0.32, 0.02, 0.02]), "zero-length forearm"),  # h == e of frame 2
+    ("zero_quat", dict(q=[0.0, 0.0, 0.0, 0.0]), "zero hand quaternion"),
+    ("unnormalised_quat", dict(q=[0.0, 0.0, 0.0, 2.0]), "unnormalised hand quaternion"),
+    ("slightly_unnormalised_quat", dict(q=[0.0, 0.0, 0.0, 1.002]), "unnormalised hand quaternion"),
+]
+
+
+@pytest.mark.parametrize("name, bad, message", CASES, ids=[c[0] for c in CASES])
+def test_each_problem_is_named_with_its_frame(name, bad, message):
+    f = batch_with(2, **bad)
+    assert f.valid_mask().tolist() == [True, True, False, True]
+    with pytest.raises(ValueError) as info:
+        f.check()
+    text = str(info.value)
+    assert message in text
+    assert "frame (2,)" in text
+    assert "(1 frame(s) affected)" in text
+    # Exactly one kind of problem is reported for this frame, and it is the named one.
+    flagged = [what for what, mask in f.problems() if bool(mask.any())]
+    assert len(flagged) == 1 and message in flagged[0]
+    # The same frame on its own.
+    with pytest.raises(ValueError, match=message):
+        f[2].check()
+    f[torch.tensor([0, 1, 3])].check()
+
+
+def test_segment_length_threshold_is_one_micrometre():
+    # Frame 1: s = (0.01, 0.01, 0.01), e = (0.31, 0.01, 0.01), h = (0.31, 0.26, 0.01).
+    ok = batch_with(1, e=[0.01 + 2e-6, 0.01, 0.01], h=[0.01 + 4e-6, 0.01, 0.01], q=[0.0, 0.0, 0.0, 1.0005])
+    assert ok.valid_mask().tolist() == [True] * 4
+    ok.check()
+    short_upper = batch_with(1, e=[0.01 + 5e-7, 0.01, 0.01])
+    assert short_upper.valid_mask().tolist() == [True, False, True, True]
+    with pytest.raises(ValueError, match=r"zero-length upper arm .* at frame \(1,\)"):
+        short_upper.check()
+    short_fore = batch_with(1, h=[0.31, 0.01 + 5e-7, 0.01])
+    assert short_fore.valid_mask().tolist() == [True, False, True, True]
+    with pytest.raises(ValueError, match=r"zero-length forearm .* at frame \(1,\)"):
+        short_fore.check()
+
+
+def test_several_bad_frames_in_2d_batch():
+    base = batch_with(0)
+    s = base.p_shoulder_m.reshape(2, 2, 3).clone()
+    e = base.p_elbow_m.reshape(2, 2, 3).clone()
+    h = base.p_hand_m.reshape(2, 2, 3).clone()
+    q = base.quat_hand_xyzw.reshape(2, 2, 4).clone()
+    h[1, 0, 2] = NAN
+    q[0, 1] = 0.0
+    q[1, 1] = 3.0 * q[1, 1]
+    f = HumanFrames(s, e, h, q)
+    assert f.valid_mask().tolist() == [[True, False], [False, False]]
+    with pytest.raises(ValueError, match=r"non-finite .* at frame \(1, 0\)"):
+        f.check()
+    masks = dict(f.problems())
+    assert masks["a zero hand quaternion"].tolist() == [[False, True], [False, False]]
+    unnorm = next(m for what, m in masks.items() if "unnormalised" in what)
+    assert unnorm.tolist() == [[False, False], [False, True]]
+    # Dropping the first bad frame makes check() report the next problem.
+    ok = HumanFrames(s, e, torch.nan_to_num(h, nan=0.5), q)
+    with pytest.raises(ValueError, match=r"zero hand quaternion at frame \(0, 1\)"):
+        ok.check()
+
+
+def test_check_reports_first_frame_and_count():
+    s = [[0.0, 0.0, 0.0]] * 5
+    e = [[0.3, 0.0, 0.0]] * 5
+    h = [[0.3, 0.25, 0.0]] * 5
+    q = [[0.0, 0.0, 0.0, 1.0]] * 5
+    e = [list(x) for x in e]
+    e[3] = [0.0, 0.0, 0.0]
+    e[1] = [0.0, 0.0, 0.0]
+    f = HumanFrames.from_arrays(s, e, h, q)
+    assert f.valid_mask().tolist() == [True, False, True, False, True]
+    with pytest.raises(ValueError, match=r"upper arm .* at frame \(1,\) \(2 frame\(s\) affected\)"):
+        f.check()

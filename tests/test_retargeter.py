@@ -1,0 +1,139 @@
+"""Stream Retargeter: multi-start then warm, bad frames, lost streams, rate limits, limits."""
+
+import numpy as np
+import pytest
+import torch
+
+from ocra_torch.bench import smooth_stream
+from ocra_torch.human import HumanFrames
+from ocra_torch.objective import fk_targets
+from ocra_torch.retargeter import Retargeter, RetargeterConfig
+from ocra_torch.robots import load_robot
+
+
+@pytest.fixture(scope="module")
+def rx200():
+    return load_robot("rx200")
+
+
+@pytest.fixture(scope="module")
+def stream(rx200):
+    model, _ = rx200
+    q = smooth_stream(model, 40, 30.0)
+    return q, fk_targets(model, q)
+
+
+def _run(rt, targets, t0=0.0, fps=30.0):
+    return [rt.solve(targets[k], t0 + k / fps) for k in range(len(targets))]
+
+
+@pytest.mark.parametrize("warm_solver", ["slsqp", "lbfgs"])
+def test_first_multistart_then_warm_and_tracks(rx200, stream, warm_solver):
+    model, cfg = rx200
+    q_true, targets = stream
+    rt = Retargeter(model, cfg.loss, RetargeterConfig(warm_solver=warm_solver, max_speed_scale=None))
+    res = _run(rt, targets)
+    assert all(r.ok for r in res)
+    assert res[0].mode == "multistart" and all(r.mode == "warm" for r in res[1:])
+    assert res[0].joint_names == model.joint_names
+    ee = np.array([r.ee_error_m for r in res])
+    assert ee[0] < 1e-3  # the multi-start finds the exact match
+    assert np.median(ee) < 0.02
+    for r in res:
+        assert np.all(r.q_rad >= model.lower_np) and np.all(r.q_rad <= model.upper_np)
+        assert r.solve_time_s > 0 and np.isfinite(r.loss)
+
+
+def test_bad_frames_give_no_command_and_keep_the_warm_start(rx200, stream):
+    model, cfg = rx200
+    _, targets = stream
+    rt = Retargeter(model, cfg.loss)
+    good = rt.solve(targets[0], 0.0)
+    assert good.ok
+    warm_before = rt._warm.copy()
+    nan = targets[1].with_positions(targets[1].p_shoulder_m, targets[1].p_elbow_m * float("nan"), targets[1].p_hand_m)
+    r = rt.solve(nan, 1 / 30)
+    assert not r.ok and r.q_rad is None and "non-finite" in r.reason
+    degenerate = targets[1].with_positions(targets[1].p_shoulder_m, targets[1].p_shoulder_m, targets[1].p_hand_m)
+    r = rt.solve(degenerate, 2 / 30)
+    assert not r.ok and "zero-length upper arm" in r.reason
+    bad_quat = HumanFrames(targets[1].p_shoulder_m, targets[1].p_elbow_m, targets[1].p_hand_m, torch.zeros(4, dtype=torch.float64))
+    r = rt.solve(bad_quat, 3 / 30)
+    assert not r.ok and "quaternion" in r.reason
+    np.testing.assert_array_equal(rt._warm, warm_before)
+    after = rt.solve(targets[1], 4 / 30)
+    assert after.ok and after.mode == "warm"
+
+
+def test_unreachable_frame_is_not_sent_to_the_solver(rx200, stream):
+    model, cfg = rx200
+    _, targets = stream
+    rt = Retargeter(model, cfg.loss)
+    far = targets[0].with_positions(targets[0].p_shoulder_m, targets[0].p_elbow_m, targets[0].p_hand_m + 5.0)
+    r = rt.solve(far, 0.0)
+    assert not r.ok and r.reason.startswith("unreachable")
+    assert rt._warm is None
+
+
+def test_lost_stream_triggers_multistart_again(rx200, stream):
+    model, cfg = rx200
+    _, targets = stream
+    rt = Retargeter(model, cfg.loss, RetargeterConfig(stale_after_s=0.5))
+    assert rt.solve(targets[0], 0.0).mode == "multistart"
+    assert rt.solve(targets[1], 0.1).mode == "warm"
+    assert rt.solve(targets[2], 0.7).mode == "multistart"  # 0.6 s gap
+    assert rt.solve(targets[3], 0.75).mode == "warm"
+    rt.reset()
+    assert rt.solve(targets[4], 0.8).mode == "multistart"
+
+
+def test_per_step_velocity_limit(rx200, stream):
+    model, cfg = rx200
+    q_true, targets = stream
+    scale, fps = 0.05, 30.0
+    rt = Retargeter(model, cfg.loss, RetargeterConfig(max_speed_scale=scale), q_initial_rad=model.home_q().numpy())
+    res = _run(rt, targets, fps=fps)
+    cmds = np.array([r.q_rad for r in res])
+    step_max = scale * model.velocity_np / fps
+    prev = np.vstack([model.home_q_np(), cmds[:-1]])
+    assert np.all(np.abs(cmds - prev) <= step_max + 1e-12)
+    assert any(r.rate_limited for r in res)
+    # The unclipped solution is still reported, and it differs where the limit acted.
+    assert any(not np.allclose(r.q_solution_rad, r.q_rad) for r in res if r.rate_limited)
+
+
+def test_no_rate_limit_when_disabled(rx200, stream):
+    model, cfg = rx200
+    _, targets = stream
+    rt = Retargeter(model, cfg.loss, RetargeterConfig(max_speed_scale=None), q_initial_rad=model.home_q().numpy())
+    r = rt.solve(targets[0], 0.0)
+    assert not r.rate_limited
+    np.testing.assert_array_equal(r.q_rad, r.q_solution_rad)
+
+
+def test_solver_exception_is_reported_not_raised(rx200, stream, monkeypatch):
+    model, cfg = rx200
+    _, targets = stream
+    rt = Retargeter(model, cfg.loss)
+    assert rt.solve(targets[0], 0.0).ok
+
+    def boom(*a, **k):
+        raise RuntimeError("solver exploded")
+
+    monkeypatch.setattr(rt._slsqp, "solve", boom)
+    r = rt.solve(targets[1], 1 / 30)
+    assert not r.ok and "solver exploded" in r.reason
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="warm_solver"):
+        RetargeterConfig(warm_solver="adam")
+    with pytest.raises(ValueError, match="max_speed_scale"):
+        RetargeterConfig(max_speed_scale=0.0)
+
+
+def test_rejects_batched_frames(rx200, stream):
+    model, cfg = rx200
+    _, targets = stream
+    with pytest.raises(ValueError, match="one frame"):
+        Retargeter(model, cfg.loss).solve(targets[:2])
