@@ -33,15 +33,34 @@ def from_dict(cls: type[T], data: Mapping[str, Any] | None, *, where: str = "") 
         raise ValueError(
             f"{where or cls.__name__}: unknown key(s) {unknown}; valid keys are {sorted(fields)}"
         )
+    here = where or cls.__name__
     kwargs = {}
     for name, value in data.items():
         sub = _dataclass_type(hints[name])
-        if sub is not None and isinstance(value, Mapping):
-            value = from_dict(sub, value, where=f"{where or cls.__name__}.{name}")
-        elif isinstance(value, list):
-            value = tuple(value)
+        if sub is not None and value is None and _allows_none(hints[name]):
+            pass
+        elif sub is not None and (value is None or isinstance(value, Mapping)):
+            # An empty section (``loss:`` with nothing under it) means the defaults.
+            value = from_dict(sub, value, where=f"{here}.{name}")
+        elif sub is not None and not isinstance(value, sub):
+            raise TypeError(f"{here}.{name}: expected a mapping of {sub.__name__} settings, got {value!r}")
+        else:
+            value = _freeze(value)
         kwargs[name] = value
+    required = [f.name for f in fields.values() if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+    missing = [n for n in required if n not in kwargs]
+    if missing:
+        raise ValueError(f"{here}: missing required key(s) {missing}")
     return cls(**kwargs)
+
+
+def _freeze(value: Any) -> Any:
+    """Lists become tuples, also inside mappings, so configs compare and hash as values."""
+    if isinstance(value, list):
+        return tuple(_freeze(v) for v in value)
+    if isinstance(value, Mapping):
+        return {k: _freeze(v) for k, v in value.items()}
+    return value
 
 
 def _dataclass_type(hint: Any) -> type | None:
@@ -52,6 +71,10 @@ def _dataclass_type(hint: Any) -> type | None:
             if dataclasses.is_dataclass(arg):
                 return arg
     return None
+
+
+def _allows_none(hint: Any) -> bool:
+    return (isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union) and type(None) in typing.get_args(hint)
 
 
 def load_yaml(path: str | Path) -> dict[str, Any]:

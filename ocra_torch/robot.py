@@ -81,13 +81,17 @@ class RobotModel:
         self.device = torch.device(device)
         fixed_joints = dict(fixed_joints or {})
 
-        path_names = [j.name for j in path.joints]
-        for jn in fixed_joints:
-            if jn not in path_names:
+        by_name = {j.name: j for j in path.joints}
+        for jn, value in fixed_joints.items():
+            j = by_name.get(jn)
+            if j is None or j.type not in ACTUATED_TYPES:
+                movable = [n for n, pj in by_name.items() if pj.type in ACTUATED_TYPES]
                 raise ValueError(
-                    f"fixed joint {jn!r} is not on the path {path.root_link!r} -> {ee_link!r}; "
-                    f"joints on the path: {path_names}"
+                    f"fixed_joints: {jn!r} is not on the path {path.root_link!r} -> {ee_link!r} as a movable joint; "
+                    f"movable joints on the path: {movable}"
                 )
+            if not (j.lower <= float(value) <= j.upper):
+                raise ValueError(f"fixed_joints: {jn!r} = {value} is outside its limits [{j.lower}, {j.upper}]")
 
         # Optimisation variables: actuated, not mimic, not held.
         opt = [j for j in path.joints if j.type in ACTUATED_TYPES and j.mimic is None and j.name not in fixed_joints]
@@ -146,9 +150,9 @@ class RobotModel:
     def _check_links(self, role: str, names: Sequence[str]) -> None:
         for n in names:
             if n not in self.path_links:
-                known = "known" if n in self.path.all_links else "unknown"
+                what = "is not on" if n in self.path.all_links else "does not exist in the URDF, so it is not on"
                 raise ValueError(
-                    f"{role} link {n!r} is {known} but not on the path {self.root_link!r} -> {self.ee_link!r} "
+                    f"{role} link {n!r} {what} the path {self.root_link!r} -> {self.ee_link!r} "
                     f"of {self.urdf_source}; links on the path are: {', '.join(self.path_links)}"
                 )
 
@@ -210,14 +214,15 @@ class RobotModel:
 
     def _home_axes_origins(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Per path link: (world axis of its parent joint, world origin) at the home pose."""
-        values = dict(zip(self.joint_names, self.home_q_np()))
+        actuated = [j.name for j in self.path.joints if j.type in ACTUATED_TYPES]
+        values = dict(zip(actuated, self._A_np @ self.home_q_np() + self._b_np))  # mimic and held joints too
         T = np.eye(4)
         out = {self.root_link: (np.array([0.0, 0.0, 1.0]), np.zeros(3))}
         for j in self.path.joints:
             T = T @ j.T_parent_joint
             axis_world = T[:3, :3] @ j.axis
             if j.type in ACTUATED_TYPES:
-                T = T @ _joint_motion(j.type, j.axis, values.get(j.name, self.fixed_joints.get(j.name, 0.0)))
+                T = T @ _joint_motion(j.type, j.axis, values[j.name])
             out[j.child] = (axis_world, T[:3, 3].copy())
         return out
 
@@ -311,10 +316,11 @@ class RobotModel:
         underestimate.
         """
         key = (n_samples, seed)
-        cache = self.__dict__.setdefault("_proportions_cache", {})
+        cache = self.__dict__.setdefault("_proportions_cache", {})  # shared by .to() copies: same geometry
         if key not in cache:
             cache[key] = self._measure_proportions(n_samples, seed)
-        return cache[key]
+        arm = cache[key]
+        return ArmProportions(arm.p_root_shoulder.to(dtype=self.dtype, device=self.device), arm.upper_arm_m, arm.forearm_m, arm.reach_m)
 
     def _measure_proportions(self, n_samples: int, seed: int) -> ArmProportions:
         from scipy.optimize import minimize
@@ -343,8 +349,7 @@ class RobotModel:
 
             res = minimize(neg_dist, q[k].numpy(), jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": 100})
             best[name] = max(float(d[k]), -float(res.fun))
-        shoulder = p[0, 0].to(dtype=self.dtype, device=self.device)
-        return ArmProportions(shoulder, best["upper"], best["fore"], best["reach"])
+        return ArmProportions(p[0, 0].detach().clone(), best["upper"], best["fore"], best["reach"])
 
 
 def _joint_motion(joint_type: str, axis: np.ndarray, value: float) -> np.ndarray:

@@ -67,6 +67,14 @@ def origin_matrix(xyz, rpy) -> np.ndarray:
     return T
 
 
+def _mimic(j: pk_urdf.Joint) -> tuple[str, float, float] | None:
+    """(source joint, multiplier, offset) of a mimic joint (URDF defaults 1 and 0), else None."""
+    if j.mimic is None:
+        return None
+    mult = 1.0 if j.mimic.multiplier is None else float(j.mimic.multiplier)
+    return (j.mimic.joint, mult, 0.0 if j.mimic.offset is None else float(j.mimic.offset))
+
+
 def parse_urdf(text: str, source: str = "<string>") -> pk_urdf.Robot:
     """Parse URDF text with pytorch-kinematics' parser; parser chatter is kept off stderr."""
     messages: list[str] = []
@@ -154,13 +162,7 @@ def arm_path(urdf: str | Path, ee_link: str, root_link: str | None = None) -> Ar
                 velocity = float(j.limit.velocity)
         if lower > upper:
             raise ValueError(f"joint {j.name!r} in {source} has lower limit {lower} > upper {upper}")
-        mimic = None
-        if j.mimic is not None:
-            mimic = (
-                j.mimic.joint,
-                1.0 if j.mimic.multiplier is None else float(j.mimic.multiplier),
-                0.0 if j.mimic.offset is None else float(j.mimic.offset),
-            )
+        mimic = _mimic(j)
         origin = j.origin
         T = origin_matrix(origin.xyz if origin else None, origin.rpy if origin else None)
         path_joints.append(
@@ -171,11 +173,5 @@ def arm_path(urdf: str | Path, ee_link: str, root_link: str | None = None) -> Ar
             f"end-effector link {ee_link!r} in {source} has no actuated joint between it and root "
             f"{root_link!r}; pick an EE link further down the arm"
         )
-    all_joints = {
-        j.name: (
-            j.type,
-            None if j.mimic is None else (j.mimic.joint, j.mimic.multiplier or 1.0, j.mimic.offset or 0.0),
-        )
-        for j in robot.joints
-    }
+    all_joints = {j.name: (j.type, _mimic(j)) for j in robot.joints}
     return ArmPath(robot.name or "", source, root_link, ee_link, tuple(path_joints), links, all_joints)

@@ -105,11 +105,6 @@ def test_from_dict_invalid_nested_value_raises():
         from_dict(RobotConfig, {"urdf": "a", "ee_link": "b", "loss": {"kind": "bogus"}})
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="config.py:39-42 only builds a nested dataclass from a Mapping; `loss: null` (an empty `loss:` "
-    "in YAML) leaves RobotConfig.loss = None instead of LossConfig() or an error",
-)
 def test_from_dict_null_nested_dataclass_gives_defaults_or_error():
     try:
         cfg = from_dict(RobotConfig, {"urdf": "a", "ee_link": "b", "loss": None})
@@ -118,10 +113,6 @@ def test_from_dict_null_nested_dataclass_gives_defaults_or_error():
     assert isinstance(cfg.loss, LossConfig)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="config.py:39-43 passes a non-mapping value for a dataclass field through unchecked (`loss: 5` is accepted)",
-)
 def test_from_dict_scalar_for_nested_dataclass_raises():
     with pytest.raises((TypeError, ValueError)):
         from_dict(RobotConfig, {"urdf": "a", "ee_link": "b", "loss": 5})
@@ -134,11 +125,6 @@ def test_to_dict_round_trip():
     assert from_dict(RobotConfig, d) == cfg
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="config.py:41 turns only top-level list values into tuples; lists inside a mapping (chain_presets) "
-    "stay lists, so to_dict -> from_dict does not round-trip (load_config patches this by hand, robots/__init__.py:116-117)",
-)
 def test_to_dict_round_trip_with_chain_presets():
     cfg = RobotConfig(urdf="a.urdf", ee_link="tip", chain_presets={"short": ("l1", "tip")})
     assert from_dict(RobotConfig, to_dict(cfg)) == cfg

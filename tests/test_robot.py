@@ -181,6 +181,14 @@ def test_to_carries_dtype_and_leaves_original(rx200_shared):
     assert cpu.dtype == torch.float64 and cpu.device == torch.device("cpu")
 
 
+def test_proportions_dtype_follows_to_after_cache():
+    model, _ = load_robot("rx200")
+    arm64 = model.proportions(n_samples=32)
+    arm32 = model.to(torch.float32).proportions(n_samples=32)
+    assert arm64.p_root_shoulder.dtype == torch.float64
+    assert arm32.p_root_shoulder.dtype == torch.float32
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="torch.cuda is not available")
 def test_cuda_model_matches_cpu(rx200_shared):
     model_gpu = rx200_shared.to(device="cuda")
@@ -382,11 +390,6 @@ def test_mimic_joint_accepts_string_urdf_text():
     assert model.joint_names == ("j1", "j2", "j4", "slide")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="urdf.py:177 builds ArmPath.all_joints with `multiplier or 1.0`, turning a mimic multiplier of 0 into 1.0 "
-    "(the PathJoint code at urdf.py:161 tests `is None` correctly)",
-)
 def test_all_joints_keeps_zero_mimic_multiplier(tmp_path):
     path = tmp_path / "zero_mult.urdf"
     path.write_text(MIMIC_ARM.replace('multiplier="-0.5"', 'multiplier="0"'))
@@ -581,9 +584,24 @@ def test_proportions_measured_on_the_model(name):
         d_reach.append(np.linalg.norm(h - s))
     home = ref_poses(ref, model.root_link, dict(zip(model.joint_names, model.home_q_np().tolist())))
     np.testing.assert_allclose(arm.p_root_shoulder.numpy(), home[model.shoulder_link][:3, 3], rtol=0, atol=1e-12)
-    # At least the home-pose distances, and no more than the largest over a dense sample (plus slack).
-    for value, d in ((arm.upper_arm_m, d_up), (arm.forearm_m, d_fore), (arm.reach_m, d_reach)):
-        assert d[0] - 1e-12 <= value <= max(d) * 1.01 + 1e-9
+    # A hard upper bound: the sum of the rigid offsets between consecutive path links (no prismatic joints here).
+    path = list(model.path_links)
+    step = [np.linalg.norm(home[b][:3, 3] - home[a][:3, 3]) for a, b in zip(path, path[1:])]
+
+    def along(a: str, b: str) -> float:
+        return float(sum(step[path.index(a) : path.index(b)]))
+
+    bounds = {
+        "upper": along(model.shoulder_link, model.elbow_link),
+        "fore": along(model.elbow_link, model.ee_link),
+        "reach": along(model.shoulder_link, model.ee_link),
+    }
+    for key, value, d in (("upper", arm.upper_arm_m, d_up), ("fore", arm.forearm_m, d_fore), ("reach", arm.reach_m, d_reach)):
+        # The arm stretched out: at least the home and (nearly) the densely sampled largest distance,
+        # at most the length of the path between the two links.
+        assert value >= d[0] - 1e-12, key
+        assert value >= 0.99 * max(d), key
+        assert value <= min(bounds[key] + 1e-9, max(d) * 1.02 + 1e-9), key
     assert arm.reach_m <= arm.upper_arm_m + arm.forearm_m + 1e-12  # triangle inequality
     assert arm.upper_arm_m > 0.05 and arm.forearm_m > 0.05
 
@@ -666,3 +684,19 @@ def test_load_config_bad_key_names_file(tmp_path):
         load_config(yaml_path)
     msg = str(info.value)
     assert str(yaml_path) in msg and "alpah" in msg and "alpha" in msg
+
+
+def test_fixed_joints_value_must_be_within_limits_and_joint_movable():
+    cfg = load_config("rx200")
+    with pytest.raises(ValueError, match=r"outside its limits"):
+        RobotModel(cfg.urdf_path(), cfg.ee_link, fixed_joints={"wrist_rotate": 5.0})
+    with pytest.raises(ValueError, match=r"'ee_arm' is not on the path .* as a movable joint"):
+        RobotModel(cfg.urdf_path(), cfg.ee_link, fixed_joints={"ee_arm": 0.3})
+
+
+def test_load_robot_with_another_ee_picks_landmarks_on_the_new_path():
+    model, _ = load_robot("rx200", ee_link="rx200/wrist_link")
+    assert model.ee_link == "rx200/wrist_link"
+    assert model.joint_names == ("waist", "shoulder", "elbow", "wrist_angle")
+    assert model.chain_links == (model.shoulder_link, model.elbow_link, "rx200/wrist_link")
+    assert model.shoulder_link == "rx200/upper_arm_link" and model.elbow_link == "rx200/forearm_link"

@@ -9,7 +9,7 @@ example-robot-data package installs.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import metadata
 from pathlib import Path
 from typing import Mapping
@@ -113,8 +113,8 @@ def load_config(source: str | Path) -> RobotConfig:
             )
     data = load_yaml(path)
     data.setdefault("name", path.stem)
-    if "chain_presets" in data:
-        data["chain_presets"] = {k: tuple(v) for k, v in (data["chain_presets"] or {}).items()}
+    if data.get("chain_presets") is None:
+        data.pop("chain_presets", None)
     data["base_dir"] = str(path.parent)
     return from_dict(RobotConfig, data, where=str(path))
 
@@ -135,6 +135,7 @@ def load_robot(
         cfg = RobotConfig(urdf=str(Path(urdf).resolve()), ee_link=ee_link, name=Path(urdf).stem)
     else:
         cfg = load_config(name or DEFAULT_ROBOT)
-        if ee_link is not None:
-            cfg = RobotConfig(**{**cfg.__dict__, "ee_link": ee_link, "chain_links": None})
+        if ee_link is not None and ee_link != cfg.ee_link:
+            # Another EE: the config's landmarks and chain may not lie on the new path.
+            cfg = replace(cfg, ee_link=ee_link, chain_links=None, shoulder_link=None, elbow_link=None, chain_presets={})
     return cfg.build(chain, dtype=dtype, device=device), cfg
