@@ -115,11 +115,11 @@ def safe_sqrt(x: torch.Tensor) -> torch.Tensor:
 
 def matrix_to_quat_xyzw_np(R) -> np.ndarray:
     """NumPy front end: rotation matrices ``(..., 3, 3)`` -> unit quaternions ``(..., 4)`` (x, y, z, w)."""
-    q = quat_wxyz_to_xyzw(matrix_to_quat_wxyz(torch.as_tensor(np.asarray(R, dtype=np.float64))))
+    q = quat_wxyz_to_xyzw(matrix_to_quat_wxyz(torch.tensor(np.asarray(R, dtype=np.float64))))
     return (q / q.norm(dim=-1, keepdim=True)).numpy()
 
 
 def quat_xyzw_to_matrix_np(q) -> np.ndarray:
     """NumPy front end: quaternions ``(..., 4)`` (x, y, z, w), normalised first -> ``(..., 3, 3)``."""
-    t = torch.as_tensor(np.asarray(q, dtype=np.float64))
+    t = torch.tensor(np.asarray(q, dtype=np.float64))
     return quat_wxyz_to_matrix(quat_xyzw_to_wxyz(t / t.norm(dim=-1, keepdim=True))).numpy()

@@ -167,6 +167,10 @@ def lbfgs_multistart(
     alpha = torch.ones(N, dtype=z.dtype, device=z.device)
     active = torch.isfinite(f)
     f_mark = f.clone()
+    # Random restarts are drawn before the loop: no host-to-device copy inside it.
+    every = cfg.restart_every
+    restart_at = [k for k in range(every, cfg.max_iter - every + 1, every)] if every and K > 1 else []
+    z_restarts = rp.z(model.random_q(N * len(restart_at), gen)).view(len(restart_at), N, n) if restart_at else None
     ptr = 0
     check = cfg.check_every > 0 and z.device.type == "cpu"
     it = 0
@@ -228,13 +232,13 @@ def lbfgs_multistart(
         gamma = torch.where(stuck, initial_gamma(f, g), gamma)
         alpha = torch.where(stuck, torch.ones_like(alpha), alpha)
         active = active & ~small_gain & ~at_floor & ~(g.abs().amax(-1) < cfg.gtol) & ~(f <= cfg.ftol_abs)
-        if cfg.restart_every and it % cfg.restart_every == 0 and it + cfg.restart_every <= cfg.max_iter:
+        if z_restarts is not None and it in restart_at:
             # Starts stuck in a worse basin than their frame's best get a fresh random start.
             fb = f.view(B, K).min(dim=1).values
             worse = (f.view(B, K) > fb[:, None] + 1e-12 + 1e-6 * fb.abs()[:, None]).reshape(-1)
             stalled = (f_mark - f) <= cfg.restart_progress * f_mark.abs()
             redo = (worse & stalled) | ~torch.isfinite(f)
-            z_new = rp.z(model.random_q(N, gen))
+            z_new = z_restarts[restart_at.index(it)]
             f_new, g_new = evaluate(z_new)
             z = torch.where(redo[:, None], z_new, z)
             f = torch.where(redo, f_new, f)
