@@ -101,6 +101,13 @@ class Retargeter:
     def _clip(self, q: np.ndarray) -> np.ndarray:
         return np.clip(q, self._model64.lower_np, self._model64.upper_np)
 
+    def _lbfgs(self, target: HumanFrames, cfg: LbfgsConfig, warm: np.ndarray) -> np.ndarray:
+        m = self.model
+        res = lbfgs_multistart(
+            m, target.unsqueeze(0), self.loss_cfg, cfg, warm=torch.as_tensor(warm[None], dtype=m.dtype, device=m.device)
+        )
+        return res.q_rad[0].detach().to("cpu", torch.float64).numpy()
+
     def _fail(self, reason: str, t0: float, mode: str = "") -> RetargetResult:
         return RetargetResult(False, reason, self.joint_names, None, None, solve_time_s=time.perf_counter() - t0, mode=mode)
 
@@ -120,39 +127,20 @@ class Retargeter:
             )
 
         stale = self._last_t is not None and t_s is not None and (t_s - self._last_t) > self.cfg.stale_after_s
-        if self._warm is None or stale:
-            mode = "multistart"
-            seed = self._last_cmd if self._last_cmd is not None else self._model64.home_q_np()
-            try:
-                res = lbfgs_multistart(
-                    self.model,
-                    target.unsqueeze(0),
-                    self.loss_cfg,
-                    self.cfg.multistart,
-                    warm=torch.as_tensor(seed[None], dtype=self.model.dtype, device=self.model.device),
-                )
-                q = res.q_rad[0].detach().to("cpu", torch.float64).numpy()
-            except Exception as exc:  # a solver failure must never escape into a control loop
-                return self._fail(f"solver error: {type(exc).__name__}: {exc}", t0, mode)
-        else:
-            mode = "warm"
-            try:
-                if self._slsqp is not None:
-                    r = self._slsqp.solve(target, self._warm, warm=True)
-                    if not r.accepted:
-                        return self._fail(f"solver: SLSQP did not converge ({r.message})", t0, mode)
-                    q = r.q_rad
-                else:
-                    res = lbfgs_multistart(
-                        self.model,
-                        target.unsqueeze(0),
-                        self.loss_cfg,
-                        self.cfg.warm_lbfgs,
-                        warm=torch.as_tensor(self._warm[None], dtype=self.model.dtype, device=self.model.device),
-                    )
-                    q = res.q_rad[0].detach().to("cpu", torch.float64).numpy()
-            except Exception as exc:
-                return self._fail(f"solver error: {type(exc).__name__}: {exc}", t0, mode)
+        mode = "multistart" if (self._warm is None or stale) else "warm"
+        try:  # a solver failure must never escape into a control loop
+            if mode == "multistart":
+                seed = self._last_cmd if self._last_cmd is not None else self._model64.home_q_np()
+                q = self._lbfgs(target, self.cfg.multistart, seed)
+            elif self._slsqp is not None:
+                r = self._slsqp.solve(target, self._warm, warm=True)
+                if not r.accepted:
+                    return self._fail(f"solver: SLSQP did not converge ({r.message})", t0, mode)
+                q = r.q_rad
+            else:
+                q = self._lbfgs(target, self.cfg.warm_lbfgs, self._warm)
+        except Exception as exc:
+            return self._fail(f"solver error: {type(exc).__name__}: {exc}", t0, mode)
         if not np.all(np.isfinite(q)):
             return self._fail("solver: non-finite solution", t0, mode)
         q = self._clip(q)

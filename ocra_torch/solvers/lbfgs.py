@@ -171,6 +171,7 @@ def lbfgs_multistart(
     every = cfg.restart_every
     restart_at = [k for k in range(every, cfg.max_iter - every + 1, every)] if every and K > 1 else []
     z_restarts = rp.z(model.random_q(N * len(restart_at), gen)).view(len(restart_at), N, n) if restart_at else None
+    used = 0  # restarts done
     ptr = 0
     check = cfg.check_every > 0 and z.device.type == "cpu"
     it = 0
@@ -232,13 +233,16 @@ def lbfgs_multistart(
         gamma = torch.where(stuck, initial_gamma(f, g), gamma)
         alpha = torch.where(stuck, torch.ones_like(alpha), alpha)
         active = active & ~small_gain & ~at_floor & ~(g.abs().amax(-1) < cfg.gtol) & ~(f <= cfg.ftol_abs)
-        if z_restarts is not None and it in restart_at:
+        # On the CPU, once every start has stopped, the next restart comes at once.
+        idle = check and it % cfg.check_every == 0 and not bool(active.any())
+        if used < len(restart_at) and (it == restart_at[used] or idle):
             # Starts stuck in a worse basin than their frame's best get a fresh random start.
             fb = f.view(B, K).min(dim=1).values
             worse = (f.view(B, K) > fb[:, None] + 1e-12 + 1e-6 * fb.abs()[:, None]).reshape(-1)
             stalled = (f_mark - f) <= cfg.restart_progress * f_mark.abs()
             redo = (worse & stalled) | ~torch.isfinite(f)
-            z_new = z_restarts[restart_at.index(it)]
+            z_new = z_restarts[used]
+            used += 1
             f_new, g_new = evaluate(z_new)
             z = torch.where(redo[:, None], z_new, z)
             f = torch.where(redo, f_new, f)
@@ -248,7 +252,8 @@ def lbfgs_multistart(
             alpha = torch.where(redo, torch.ones_like(alpha), alpha)
             active = active | (redo & torch.isfinite(f))
             f_mark = f.clone()
-        if check and it % cfg.check_every == 0 and not bool(active.any()):
+            idle = idle and not bool(redo.any())  # (idle is only ever True on the CPU)
+        if idle:
             break
 
     q_all = model.clamp(rp.q(z)).view(B, K, n)
