@@ -64,6 +64,18 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_parity(args: argparse.Namespace) -> int:
+    try:
+        from .parity.compare import run_parity
+    except ImportError as exc:
+        print(f"ocra parity: {exc}", file=sys.stderr)
+        return 2
+    args.device = "cpu"
+    model, cfg = _load(args)
+    run_parity(model, cfg, frames=args.frames, json_path=args.json)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ocra", description="OCRA human-to-robot arm motion retargeting (PyTorch)."
@@ -91,6 +103,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cold-frames", type=int, default=100, help="random targets for the cold SLSQP run (default 100)")
     p.add_argument("--json", default=None, help="also write the numbers to this JSON file")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("parity", help="compare ocra-torch with the JAX/PyRoki reference (needs the 'parity' extra)")
+    _add_robot_args(p)
+    p.add_argument("--frames", type=int, default=100, help="frames of the SLSQP sequence (default 100)")
+    p.add_argument("--json", default=None, help="also write the numbers to this JSON file")
+    p.set_defaults(func=cmd_parity)
     return parser
 
 

@@ -80,3 +80,16 @@ def test_bad_option_value_exits_nonzero():
     with pytest.raises(SystemExit) as exc:
         main(["demo", "--loss", "nope"])
     assert exc.value.code == 2
+
+
+def test_parity_command_json(tmp_path, capsys):
+    pytest.importorskip("pyroki", reason="ocra parity needs the 'parity' extra: pip install -e '.[parity]'")
+    path = tmp_path / "parity.json"
+    assert main(["parity", "--robot", "rx200", "--frames", "5", "--json", str(path)]) == 0
+    data = json.loads(path.read_text())
+    v = data["values"]
+    for key in ("fk_chain_m", "ee_quaternion", "loss", "eps_s", "eps_o", "eps_ee", "gradient"):
+        assert v[key]["max"] < 1e-10, key
+    assert data["slsqp_sequence"]["frames_diverged_1e-6"] == 0
+    assert set(data["timing"]) == {"loss_grad_ms_b1", "loss_grad_ms_b1024"}
+    assert "ocra parity: rx200" in capsys.readouterr().out
