@@ -60,7 +60,9 @@ class HumanFrames:
         return self.p_hand_m.shape[:-1]
 
     def __len__(self) -> int:
-        return self.batch_shape[0] if self.batch_shape else 1
+        if not self.batch_shape:
+            raise TypeError("len() of an unbatched HumanFrames (one frame, batch shape ())")
+        return self.batch_shape[0]
 
     def __getitem__(self, idx) -> "HumanFrames":
         return HumanFrames(
