@@ -19,6 +19,9 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+# Only the result container and SciPy's exit code are shared: the maths stays independent.
+from ..solvers.slsqp import ITERATION_LIMIT, SlsqpResult
+
 try:
     import jax
 
@@ -26,14 +29,11 @@ try:
     import jax.numpy as jnp
     import pyroki
     import yourdfpy
-except ImportError as exc:  # pragma: no cover - exercised only without the extra
+except ImportError as exc:  # only without the extra
     raise ImportError(
         f"the parity reference needs the 'parity' extra (jax, almond-pyroki, yourdfpy): "
         f"pip install -e '.[parity]' ({exc})"
     ) from None
-
-ITERATION_LIMIT = 9
-
 
 @dataclass(frozen=True)
 class ReferenceSettings:
@@ -44,17 +44,6 @@ class ReferenceSettings:
     maxiter_cold: int = 50
     maxiter_warm: int = 10
     ftol: float = 1e-4
-
-
-@dataclass(frozen=True)
-class ReferenceResult:
-    q_rad: np.ndarray
-    loss: float
-    accepted: bool
-    status: int
-    message: str
-    nfev: int
-    nit: int
 
 
 def _seg_dist(p, a, b):
@@ -173,7 +162,7 @@ class ReferenceOCRA:
         return np.asarray(v), np.asarray(g)
 
     # --------------------------------------------------------------- solver
-    def solve(self, target: tuple, q0, warm: bool = True, maxiter: int | None = None) -> ReferenceResult:
+    def solve(self, target: tuple, q0, warm: bool = True, maxiter: int | None = None) -> SlsqpResult:
         """SciPy SLSQP on one frame; ``target`` = (s, e, h, t_xyzw) arrays."""
         from scipy.optimize import Bounds, minimize
 
@@ -196,4 +185,4 @@ class ReferenceOCRA:
             options={"maxiter": it, "ftol": st.ftol},
         )
         accepted = bool(res.success) or res.status == ITERATION_LIMIT
-        return ReferenceResult(np.asarray(res.x), float(res.fun), accepted, int(res.status), str(res.message), int(res.nfev), int(res.nit))
+        return SlsqpResult(np.asarray(res.x), float(res.fun), accepted, int(res.status), str(res.message), int(res.nfev), int(res.nit))
