@@ -70,8 +70,8 @@ def _sync(device: torch.device) -> None:
 
 def bench_stream(model: RobotModel, loss: LossConfig, cfg: BenchConfig) -> dict:
     """Per-frame warm-started solve latency along a smooth reachable stream."""
-    q_true = smooth_stream(model.to(torch.float64, "cpu"), cfg.stream_frames, cfg.stream_fps)
     m64 = model.to(torch.float64, "cpu")
+    q_true = smooth_stream(m64, cfg.stream_frames, cfg.stream_fps)
     targets = fk_targets(m64, q_true)
     out = {}
 

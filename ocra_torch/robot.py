@@ -256,11 +256,18 @@ class RobotModel:
         return torch.maximum(torch.minimum(q, self.upper), self.lower)
 
     def to(self, dtype: torch.dtype | None = None, device: str | torch.device | None = None) -> "RobotModel":
-        """A copy of this model with its tensors in ``dtype`` on ``device``."""
+        """This model with its tensors in ``dtype`` on ``device`` (itself when nothing changes).
+
+        Models are never modified after construction, so sharing one is safe.
+        """
+        dtype = dtype or self.dtype
+        device = torch.device(device) if device is not None else self.device
+        if dtype == self.dtype and device == self.device:
+            return self
         new = object.__new__(RobotModel)
         new.__dict__.update(self.__dict__)
-        new.dtype = dtype or self.dtype
-        new.device = torch.device(device) if device is not None else self.device
+        new.dtype = dtype
+        new.device = device
         new._build_tensors()
         return new
 
@@ -325,7 +332,7 @@ class RobotModel:
     def _measure_proportions(self, n_samples: int, seed: int) -> ArmProportions:
         from scipy.optimize import minimize
 
-        m = self.to(torch.float64, "cpu") if (self.dtype, self.device.type) != (torch.float64, "cpu") else self
+        m = self.to(torch.float64, "cpu")
         g = torch.Generator().manual_seed(seed)
         q = torch.cat([m.home_q()[None], m.random_q(n_samples, g)])
         links = [m.shoulder_link, m.elbow_link, m.ee_link]

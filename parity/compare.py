@@ -30,7 +30,7 @@ def reference_for(model: RobotModel, cfg: RobotConfig) -> ReferenceOCRA:
     lc = cfg.loss
     held = {k: float(v) for k, v in model.fixed_joints.items()}
     st = ReferenceSettings(alpha=lc.alpha, beta=lc.beta, gamma=lc.gamma, k_per_m=lc.softmin_k_per_m)
-    return ReferenceOCRA(cfg.urdf_path() if cfg.urdf else model.urdf_source, model.joint_names, model.chain_links, model.ee_link, st, held)
+    return ReferenceOCRA(model.urdf_source, model.joint_names, model.chain_links, model.ee_link, st, held)
 
 
 def _args(t: HumanFrames) -> list[np.ndarray]:
