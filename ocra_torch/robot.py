@@ -252,6 +252,12 @@ class RobotModel:
     def home_q(self) -> torch.Tensor:
         return torch.tensor(self.home_q_np(), dtype=self.dtype, device=self.device)
 
+    def path_joint_values_np(self, q_rad: np.ndarray) -> np.ndarray:
+        """``(*b, n)`` values of every moving joint on the root -> EE path, in path order
+        (optimised ones, mimic joints following their source, held joints at their value),
+        from ``q_rad`` ``(*b, dof)``: the map the FK itself applies."""
+        return np.asarray(q_rad) @ self._A_np.T + self._b_np
+
     def clamp(self, q: torch.Tensor) -> torch.Tensor:
         return torch.maximum(torch.minimum(q, self.upper), self.lower)
 

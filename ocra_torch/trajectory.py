@@ -8,12 +8,12 @@ and the EE error (m) at each frame. A frame with no solution has NaN positions a
 from __future__ import annotations
 
 import csv
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from .atomic import atomic_write
 
 TERM_COLUMNS = ("loss", "eps_s", "eps_o", "eps_ee", "ee_error_m")
 
@@ -53,21 +53,6 @@ class Trajectory:
         }
 
 
-def _atomic_write(path: Path, write) -> None:
-    """Write through a temporary file in the same folder, then rename: never a half file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_npz(traj: Trajectory, path: str | Path) -> Path:
     path = Path(path)
     arrays = {
@@ -78,7 +63,7 @@ def write_npz(traj: Trajectory, path: str | Path) -> Path:
         "valid": traj.valid,
     }
     arrays.update({c: getattr(traj, c) for c in TERM_COLUMNS})
-    _atomic_write(path, lambda fh: np.savez(fh, **arrays))
+    atomic_write(path, lambda fh: np.savez(fh, **arrays))
     return path
 
 
@@ -110,5 +95,5 @@ def write_csv(traj: Trajectory, path: str | Path) -> Path:
             w.writerow(row)
         fh.write(text.getvalue().encode())
 
-    _atomic_write(path, write)
+    atomic_write(path, write)
     return path
