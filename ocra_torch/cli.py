@@ -1,4 +1,4 @@
-"""The ``ocra`` command: ``ocra demo``, ``ocra robots``, ``ocra bench``."""
+"""The ``ocra`` command: ``ocra demo``, ``ocra retarget``, ``ocra robots``, ``ocra bench``, ``ocra parity``."""
 
 from __future__ import annotations
 
@@ -76,6 +76,37 @@ def cmd_parity(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_retarget(args: argparse.Namespace) -> int:
+    from .offline.runner import load_offline_config, run_batch
+
+    cfg = load_offline_config(
+        args.config, robot=args.robot, urdf=args.urdf, ee_link=args.ee, device=args.device, jobs=args.jobs,
+        ray_address=args.ray, loss_kind=args.loss,
+    )
+    if args.force:
+        cfg = replace(cfg, force=True)
+    r = cfg.retarget
+    if args.mode:
+        r = replace(r, mode=args.mode)
+    if args.timing:
+        r = replace(r, sequence=replace(r.sequence, timing=args.timing))
+    if args.chunk:
+        r = replace(r, chunk_frames=args.chunk)
+    if args.starts:
+        r = replace(r, multistart=replace(r.multistart, num_starts=args.starts))
+    inp = cfg.input if args.side is None else replace(cfg.input, side=args.side)
+    outs = cfg.outputs
+    if args.no_rrd:
+        outs = replace(outs, rrd=False)
+    if args.no_plot:
+        outs = replace(outs, plot=False)
+    if args.bag:
+        outs = replace(outs, bag=True)
+    cfg = replace(cfg, retarget=r, input=inp, outputs=outs)
+    results = run_batch(args.inputs, args.out, cfg, show_progress=not args.quiet)
+    return 1 if any(x.status == "failed" for x in results) else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ocra", description="OCRA human-to-robot arm motion retargeting (PyTorch)."
@@ -91,6 +122,34 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--warm-solver", choices=("slsqp", "lbfgs"), default="slsqp", help="warm-start solver")
     p.add_argument("--device", default="cpu", help="torch device for the multi-start solve (cpu, cuda)")
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser(
+        "retarget", help="retarget recorded motion (BVH, rosbag2, CSV/NPZ keypoints, video) into joint trajectories"
+    )
+    p.add_argument("inputs", nargs="+", metavar="INPUT", help="files, folders (searched recursively) or glob patterns")
+    p.add_argument("--robot", default=None, help="built-in robot name or robot YAML file (default: rx200)")
+    p.add_argument("--urdf", default=None, help="any other arm: its URDF file (needs --ee)")
+    p.add_argument("--ee", default=None, help="end-effector link name (with --urdf)")
+    p.add_argument("--out", required=True, help="output folder (one sub-folder per input)")
+    p.add_argument("--mode", choices=("sequence", "multistart", "per-frame"), default=None, help="default: sequence")
+    p.add_argument(
+        "--timing", choices=("source", "retime"), default=None,
+        help="sequence mode: keep the clip's clock (source, default) or slow it where the robot needs longer (retime)",
+    )
+    p.add_argument("--device", default=None, help="torch device (cpu, cuda)")
+    p.add_argument("--jobs", type=int, default=None, help="parallel worker processes (default 1)")
+    p.add_argument("--ray", default=None, metavar="ADDRESS", help="fan the inputs out over a Ray cluster ('local' starts one)")
+    p.add_argument("--config", default=None, help="YAML file of OfflineConfig settings (command-line options win)")
+    p.add_argument("--side", choices=("right", "left"), default=None, help="which arm of the recording (default right)")
+    p.add_argument("--loss", choices=("exact", "reference"), default=None, help="loss variant (default: the robot's, exact)")
+    p.add_argument("--chunk", type=int, default=None, help="frames solved at once (default 1024)")
+    p.add_argument("--starts", type=int, default=None, help="multi-start K (default 8)")
+    p.add_argument("--no-rrd", action="store_true", help="do not write the rerun recording")
+    p.add_argument("--no-plot", action="store_true", help="do not write the PNG plot")
+    p.add_argument("--bag", action="store_true", help="also write a rosbag2 of sensor_msgs/JointState")
+    p.add_argument("--force", action="store_true", help="redo inputs whose outputs are already complete")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_retarget)
 
     p = sub.add_parser("robots", help="list the built-in robots")
     p.set_defaults(func=cmd_robots)

@@ -2,7 +2,9 @@
 
 No camera, no ROS, no downloads: the motion (reach, wave, circle) is generated, normalised
 to the robot's proportions, streamed through the Retargeter frame by frame as live
-teleoperation would, and the joint trajectory is written as .npz and .csv.
+teleoperation would, and the joint trajectory is written as .npz and .csv, with (when the
+viz extra is installed) a rerun recording (.rrd) of the human chain and the robot and a
+PNG plot of the joint angles and loss terms.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ class DemoOutput:
     solve_time_s: np.ndarray  # (T,)
     modes: list[str]
     wall_time_s: float
+    notes: tuple[str, ...] = ()
 
 
 def motion_to_frames(motion: ArmMotion, dtype: torch.dtype = torch.float64) -> HumanFrames:
@@ -74,7 +77,9 @@ def run_demo(
     fps: float = 30.0,
     duration_s: float = 8.0,
     normalize: NormalizeConfig = NormalizeConfig(),
+    visuals: bool = True,
 ) -> DemoOutput:
+    """Retarget the demo motion and write .npz, .csv and (with the viz extra) .rrd and .png."""
     t0 = time.perf_counter()
     motion = demo_arm_motion(fps=fps, duration_s=duration_s)
     human = motion_to_frames(motion)
@@ -86,7 +91,19 @@ def run_demo(
         "npz": write_npz(traj, out / f"{stem}.npz"),
         "csv": write_csv(traj, out / f"{stem}.csv"),
     }
-    return DemoOutput(traj, files, solve_s, modes, time.perf_counter() - t0)
+    notes = []
+    if visuals:
+        try:
+            from .viz.plot import write_plot
+            from .viz.recording import write_rrd
+        except ImportError as exc:  # the viz extra is not installed
+            notes.append(f"no .rrd / .png: {exc}")
+        else:
+            terms = {c: getattr(traj, c) for c in ("loss", "eps_s", "eps_o", "eps_ee", "ee_error_m")}
+            extra = {"solve_time_ms": solve_s * 1e3}
+            files["rrd"] = write_rrd(out / f"{stem}.rrd", model, traj.t_s, traj.q_rad, targets, terms, extra_scalars=extra)
+            files["png"] = write_plot(traj, out / f"{stem}.png")
+    return DemoOutput(traj, files, solve_s, modes, time.perf_counter() - t0, tuple(notes))
 
 
 def format_summary(out: DemoOutput) -> str:
@@ -106,6 +123,7 @@ def format_summary(out: DemoOutput) -> str:
     failed = [m for m in out.modes if m.startswith("failed")]
     if failed:
         lines.append(f"  {len(failed)} frame(s) without a command, e.g. {failed[0]}")
+    lines += [f"  note: {n}" for n in out.notes]
     lines.append("  files:")
     lines += [f"    {kind:4s} {path}" for kind, path in out.files.items()]
     return "\n".join(lines)

@@ -11,7 +11,7 @@ PY=${PYTHON:-python3}
 # The CPU wheel of torch (pip takes it from this machine's disk). A plain `torch` would
 # pull a CUDA build of several GB; elsewhere set OCRA_TORCH to the torch you want.
 TORCH_SPEC=${OCRA_TORCH:-torch==2.13.0}
-EXTRAS=${OCRA_EXTRAS:-dev,parity}
+EXTRAS=${OCRA_EXTRAS:-dev,parity,viz,ros,cluster}
 
 want="$(cat pyproject.toml setup.py scripts/dev.sh | sha256sum | cut -d' ' -f1) $TORCH_SPEC $EXTRAS"
 stamp="$VENV/.ocra-setup"

@@ -71,3 +71,19 @@ def shared_robot(shared_urdf: Callable[[str], Path]) -> Callable[[str], SharedRo
         return SharedRobot(name, shared_urdf(name), SHARED_ROBOTS[name][1])
 
     return get
+
+
+@pytest.fixture(scope="session")
+def rx200():
+    """The built-in rx200 model (float64, CPU)."""
+    from ocra_torch.robots import load_robot
+
+    return load_robot("rx200")[0]
+
+
+@pytest.fixture(scope="session")
+def panda():
+    """The built-in Panda model (float64, CPU), from example-robot-data."""
+    from ocra_torch.robots import load_robot
+
+    return load_robot("panda")[0]

@@ -44,6 +44,17 @@ def test_demo_writes_a_real_trajectory(tmp_path, capsys):
     assert f"{np.median(tr.ee_error_m) * 1e3:.2f} mm" in out
     rows = list(csv.reader(csv_path.open()))
     assert rows[0][:2] == ["t_s", "valid"] and rows[0][-1] == "ee_error_m" and len(rows) == 91
+    # The rerun recording and the plot come with it (the test command installs the viz extra).
+    from ocra_torch.viz import read_rrd
+
+    rec = read_rrd(tmp_path / "demo_rx200.rrd")
+    assert rec.human_points_m.shape == (90, 3, 3) and np.isfinite(rec.human_points_m).all()
+    assert set(rec.joint_tracks["commanded"]) >= set(tr.joint_names)
+    assert np.allclose(rec.scalars["loss"], tr.loss)
+    import matplotlib.image
+
+    png = matplotlib.image.imread(tmp_path / "demo_rx200.png")
+    assert png.ndim == 3 and png.std() > 0.01
 
 
 def test_demo_other_robot_and_reference_loss(tmp_path, capsys):

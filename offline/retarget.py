@@ -1,0 +1,288 @@
+"""Retarget one recorded clip onto a robot: three modes, processed in bounded chunks.
+
+- ``per-frame``: the reference behaviour, one frame after another through the stream
+  :class:`~ocra_torch.retargeter.Retargeter` (multi-start first frame, then warm-started SLSQP),
+  without the live rate limit or reach filter (offline there is no robot to protect, and the
+  best effort at an out-of-reach target is still the most useful answer; such frames are counted).
+- ``multistart``: batched multi-start L-BFGS over every frame of a chunk at once; each
+  frame independently gets the best of K starts.
+- ``sequence`` (default): the same K candidates per frame, then one IK branch chosen along
+  the whole chunk by dynamic programming, refined with a temporal smoothness term and
+  clipped to the URDF joint-velocity limits (:mod:`.sequence`).
+
+Chunks of ``chunk_frames`` frames keep memory bounded whatever the clip length; in
+``sequence`` mode each chunk looks ``overlap_frames`` ahead and starts from the last frame
+committed by the previous one, so chunk borders do not show in the trajectory.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import torch
+
+from ..human import HumanFrames
+from ..loss import LossConfig
+from ..normalize import NormalizeConfig, normalize_to_robot, within_reach
+from ..objective import ee_error_m, ocra_loss
+from ..retargeter import Retargeter, RetargeterConfig
+from ..robot import RobotModel
+from ..solvers.lbfgs import LbfgsConfig, lbfgs_multistart
+from ..solvers.slsqp import SlsqpConfig
+from ..trajectory import Trajectory
+from .sequence import (
+    SequenceConfig,
+    enforce_velocity,
+    refine_path,
+    retime,
+    select_path,
+    unwrap_path,
+    velocity_violations,
+)
+
+MODES = ("sequence", "multistart", "per-frame")
+
+
+@dataclass(frozen=True)
+class RetargetConfig:
+    mode: str = "sequence"
+    chunk_frames: int = 1024  # frames solved at once (memory grows linearly with it)
+    overlap_frames: int = 32  # sequence mode: look-ahead past each chunk's end
+    multistart: LbfgsConfig = LbfgsConfig(num_starts=8, max_iter=200)
+    sequence: SequenceConfig = SequenceConfig()
+    slsqp: SlsqpConfig = SlsqpConfig()  # per-frame mode
+    normalize: NormalizeConfig = NormalizeConfig()
+    mirror: bool = False  # mirror the arm left <-> right before retargeting
+    reach_margin: float = 1.05  # frames beyond margin * reach are counted (and still solved)
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+        if self.chunk_frames < 1 or self.overlap_frames < 0:
+            raise ValueError("chunk_frames must be >= 1 and overlap_frames >= 0")
+
+
+@dataclass(frozen=True)
+class ClipResult:
+    trajectory: Trajectory
+    targets: HumanFrames  # (T,) normalised targets in the robot root frame (NaN rows where invalid)
+    solve_time_s: float  # retargeting wall time (no file I/O)
+    invalid_frames: int  # frames with no usable target (NaN, degenerate arm)
+    unreachable_frames: int  # valid frames whose hand lies beyond the robot's reach
+    velocity_violations: int  # steps where a joint moves faster than its URDF limit
+    velocity_clipped_frames: int = 0  # sequence mode: frames moved by the final velocity clip
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def frames_per_s(self) -> float:
+        return len(self.trajectory.t_s) / self.solve_time_s if self.solve_time_s > 0 else math.inf
+
+
+def prepare_targets(
+    model: RobotModel, frames: HumanFrames, cfg: RetargetConfig
+) -> tuple[HumanFrames, np.ndarray]:
+    """Normalise a clip onto the robot; returns ``(targets (T,), valid (T,))``.
+
+    Invalid frames keep NaN targets so nothing can be solved from them by accident.
+    """
+    frames = frames.to(dtype=model.dtype, device=model.device)
+    if cfg.mirror:
+        frames = frames.mirrored()
+    valid = frames.valid_mask()
+    targets = normalize_to_robot(frames, model.proportions(), cfg.normalize)
+    nan = torch.tensor(math.nan, dtype=model.dtype, device=model.device)
+    keep = valid[:, None]
+    targets = HumanFrames(
+        torch.where(keep, targets.p_shoulder_m, nan),
+        torch.where(keep, targets.p_elbow_m, nan),
+        torch.where(keep, targets.p_hand_m, nan),
+        torch.where(keep, targets.quat_hand_xyzw, nan),
+        targets.side,
+    )
+    return targets, valid.cpu().numpy()
+
+
+def _evaluate(model: RobotModel, q_rad: np.ndarray, targets: HumanFrames, loss: LossConfig, chunk: int) -> dict:
+    """Loss terms and EE error of every frame (NaN where q is NaN), chunk by chunk."""
+    T = len(q_rad)
+    cols = {c: np.full(T, np.nan) for c in ("loss", "eps_s", "eps_o", "eps_ee", "ee_error_m")}
+    ok = np.isfinite(q_rad).all(axis=1)
+    idx = np.flatnonzero(ok)
+    for s in range(0, len(idx), chunk):
+        sel = idx[s : s + chunk]
+        q = torch.as_tensor(q_rad[sel], dtype=model.dtype, device=model.device)
+        tgt = targets[torch.as_tensor(sel, device=model.device)]
+        with torch.no_grad():
+            terms = ocra_loss(model, q, tgt, loss)
+            ee = ee_error_m(model, q, tgt)
+        for name in ("loss", "eps_s", "eps_o", "eps_ee"):
+            cols[name][sel] = getattr(terms, "total" if name == "loss" else name).cpu().numpy()
+        cols["ee_error_m"][sel] = ee.cpu().numpy()
+    return cols
+
+
+def _multistart_chunk(model, targets, loss, cfg, return_all):
+    return lbfgs_multistart(model, targets, loss, cfg.multistart, seeds=model.home_q()[None], return_all=return_all)
+
+
+def _solve_multistart(model, targets, valid, loss, cfg, progress) -> np.ndarray:
+    T = len(valid)
+    q = np.full((T, model.dof), np.nan)
+    idx = np.flatnonzero(valid)
+    for s in range(0, len(idx), cfg.chunk_frames):
+        sel = idx[s : s + cfg.chunk_frames]
+        res = _multistart_chunk(model, targets[torch.as_tensor(sel, device=model.device)], loss, cfg, False)
+        q[sel] = res.q_rad.detach().cpu().to(torch.float64).numpy()
+        progress(len(sel))
+    progress(T - len(idx))
+    return q
+
+
+def _solve_sequence(model, targets, valid, t_s, loss, cfg, progress) -> tuple[np.ndarray, np.ndarray, int]:
+    """Returns ``(q (T, dof), output times (T,), frames moved by the velocity clip)``."""
+    T, n = len(valid), model.dof
+    q = np.full((T, n), np.nan)
+    t_out = np.asarray(t_s, dtype=np.float64).copy()
+    scfg = cfg.sequence
+    v_max = model.velocity_np * scfg.velocity_scale
+    continuous = ~model.bounded.cpu().numpy()
+    q_prev = t_prev = t_prev_out = None
+    clipped = 0
+    for s in range(0, T, cfg.chunk_frames):
+        e = min(s + cfg.chunk_frames, T)
+        e_look = min(e + cfg.overlap_frames, T)
+        span = np.arange(s, e_look)
+        sel = span[valid[s:e_look]]
+        if len(sel):
+            res = _multistart_chunk(model, targets[torch.as_tensor(sel, device=model.device)], loss, cfg, True)
+            cand_q = res.q_all.detach().cpu().to(torch.float64).numpy()
+            cand_loss = res.loss_all.detach().cpu().to(torch.float64).numpy()
+            t_sel = t_s[sel]
+            pick = select_path(cand_q, cand_loss, t_sel, v_max, continuous, scfg, q_prev, t_prev)
+            path = unwrap_path(cand_q[np.arange(len(sel)), pick], continuous, q_prev)
+            if scfg.timing == "source":
+                path, _ = enforce_velocity(path, t_sel, v_max, model.lower_np, model.upper_np, q_prev, t_prev)
+                if scfg.refine:
+                    tgt = targets[torch.as_tensor(sel, device=model.device)]
+                    q_init = torch.as_tensor(path, dtype=model.dtype, device=model.device)
+                    path = refine_path(model, tgt, q_init, t_sel, loss, scfg, q_prev, t_prev)
+                    path = path.cpu().to(torch.float64).numpy()
+                path, k = enforce_velocity(path, t_sel, v_max, model.lower_np, model.upper_np, q_prev, t_prev)
+                clipped += int(k)
+            q[sel] = path  # overlap frames are overwritten by the next chunk
+        if scfg.timing == "retime":
+            block = q[s:e]
+            t_out[s:e] = retime(block, t_s[s:e], v_max, continuous, t_prev_out, q_prev, t_prev)
+        committed = np.flatnonzero(np.isfinite(q[s:e]).all(axis=1))
+        if len(committed):
+            k = s + committed[-1]
+            q_prev, t_prev = q[k].copy(), float(t_s[k])
+            t_prev_out = float(t_out[k])
+        progress(e - s)
+    q[~valid] = np.nan
+    return q, t_out, clipped
+
+
+def _solve_per_frame(model, targets, valid, t_s, loss, cfg, progress) -> np.ndarray:
+    rcfg = RetargeterConfig(
+        warm_solver="slsqp",
+        multistart=cfg.multistart,
+        slsqp=cfg.slsqp,
+        stale_after_s=math.inf,
+        max_speed_scale=None,
+        reach_margin=math.inf,
+    )
+    rt = Retargeter(model, loss, rcfg)
+    T = len(valid)
+    q = np.full((T, model.dof), np.nan)
+    tgt64 = targets.to(dtype=torch.float64, device="cpu")
+    for k in range(T):
+        if valid[k]:
+            r = rt.solve(tgt64[k], float(t_s[k]))
+            if r.ok:
+                q[k] = r.q_rad
+        progress(1)
+    return q
+
+
+def _check_times(t_s: np.ndarray, n: int) -> np.ndarray:
+    t_s = np.asarray(t_s, dtype=np.float64)
+    if t_s.shape != (n,):
+        raise ValueError(f"frames must have batch shape ({len(t_s)},) to match t_s, got ({n},)")
+    if len(t_s) > 1 and not np.all(np.diff(t_s) > 0):
+        k = int(np.flatnonzero(~(np.diff(t_s) > 0))[0]) + 1
+        raise ValueError(f"frame times must increase strictly; frame {k} is at {t_s[k]} s after {t_s[k - 1]} s")
+    return t_s
+
+
+def retarget_clip(
+    model: RobotModel,
+    t_s: np.ndarray,
+    frames: HumanFrames,
+    loss: LossConfig,
+    cfg: RetargetConfig = RetargetConfig(),
+    progress=lambda n: None,
+) -> ClipResult:
+    """Retarget a whole clip ``frames`` ``(T,)`` (metres, robot axes, not yet normalised).
+
+    ``progress(n)`` is called as frames are done (for a progress bar).
+    """
+    if len(frames.batch_shape) != 1:
+        raise ValueError(f"frames must have batch shape (T,), got {tuple(frames.batch_shape)}")
+    t_s = _check_times(t_s, frames.batch_shape[0])
+    t0 = time.perf_counter()
+    targets, valid = prepare_targets(model, frames, cfg)
+    return retarget_targets(model, t_s, targets, valid, loss, cfg, progress, t0=t0)
+
+
+def retarget_targets(
+    model: RobotModel,
+    t_s: np.ndarray,
+    targets: HumanFrames,
+    valid: np.ndarray,
+    loss: LossConfig,
+    cfg: RetargetConfig = RetargetConfig(),
+    progress=lambda n: None,
+    t0: float | None = None,
+) -> ClipResult:
+    """Retarget targets already in the robot root frame (normalised), ``valid`` (T,) marking
+    the usable ones (see :func:`prepare_targets`); the mode's solve, evaluation and checks."""
+    t_s = _check_times(t_s, targets.batch_shape[0])
+    t0 = time.perf_counter() if t0 is None else t0
+    targets = targets.to(dtype=model.dtype, device=model.device)
+    valid = np.asarray(valid, dtype=bool)
+    reach = within_reach(targets, model.proportions(), cfg.reach_margin).cpu().numpy()
+    extra: dict = {}
+    clipped = 0
+    t_out = t_s
+    if cfg.mode == "multistart":
+        q = _solve_multistart(model, targets, valid, loss, cfg, progress)
+    elif cfg.mode == "sequence":
+        q, t_out, clipped = _solve_sequence(model, targets, valid, t_s, loss, cfg, progress)
+    else:
+        q = _solve_per_frame(model, targets, valid, t_s, loss, cfg, progress)
+    solve_s = time.perf_counter() - t0
+    cols = _evaluate(model, q, targets, loss, max(cfg.chunk_frames, 1))
+    ok = np.isfinite(q).all(axis=1)
+    continuous = ~model.bounded.cpu().numpy()
+    viol = velocity_violations(q, t_out, model.velocity_np, continuous)
+    if cfg.mode == "sequence" and cfg.sequence.timing == "retime":
+        extra["time_stretch"] = float((t_out[-1] - t_out[0]) / (t_s[-1] - t_s[0])) if len(t_s) > 1 else 1.0
+    traj = Trajectory(model.name, model.joint_names, t_out, q, ok, **cols)
+    return ClipResult(
+        trajectory=traj,
+        targets=targets,
+        solve_time_s=solve_s,
+        invalid_frames=int((~valid).sum()),
+        unreachable_frames=int((valid & ~reach).sum()),
+        velocity_violations=int(viol.sum()),
+        velocity_clipped_frames=clipped,
+        extra=extra,
+    )
+
+
+def with_mode(cfg: RetargetConfig, mode: str) -> RetargetConfig:
+    return replace(cfg, mode=mode)

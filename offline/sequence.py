@@ -1,0 +1,288 @@
+"""Trajectory-level consistency: pick one IK branch per frame, then smooth within the limits.
+
+Per-frame multi-start solves give K candidate solutions per frame. Picking each frame's best
+on its own jumps between IK branches (elbow up / down, wrist flips) whenever two branches
+score alike, and a warm start never leaves the basin it began in. ``sequence`` mode instead:
+
+1. :func:`select_path`: dynamic programming (Viterbi) over the candidates. A frame costs its
+   loss; a transition costs ``w_speed`` times the mean squared joint speed as a fraction of
+   the URDF velocity limit, plus ``w_violation`` per unit by which the fastest joint exceeds
+   its limit. The path of least total cost is both good and continuous.
+2. :func:`refine_path`: joint L-BFGS over the whole chunk of the sum of the frame losses,
+   the same speed term and a steep hinge on speeds above ``refine_speed_fraction`` of the
+   limit, from the selected path; joint limits by the sine reparametrisation.
+3. :func:`enforce_velocity`: a forward pass that clips each step to the velocity limit, so
+   no step exceeds it whatever the optimiser did (a no-op when it already holds).
+
+Continuous joints (no position limit) are compared modulo 2 pi and unwrapped along the path.
+Frames without a target (NaN) are gaps: the step across a gap may take the gap's time.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ..human import HumanFrames
+from ..loss import LossConfig
+from ..objective import ocra_loss
+from ..robot import RobotModel
+
+
+@dataclass(frozen=True)
+class SequenceConfig:
+    w_speed: float = 1e-4  # per mean squared (speed / limit): a tie-breaker between near-equal branches
+    w_violation: float = 1.0  # per unit of (speed / limit - 1) of the fastest joint, in the selection
+    refine: bool = True
+    refine_iters: int = 100  # L-BFGS iterations per hinge weight
+    refine_speed_fraction: float = 0.95  # the hinge starts here, so the refined path keeps a margin
+    w_hinge: tuple[float, ...] = (1.0, 10.0, 100.0)  # squared-hinge weights, in turn (continuation)
+    velocity_scale: float = 1.0  # limits are scale * URDF joint velocity
+    # 'source': keep the clip's clock (fast human motion is followed as fast as the robot can);
+    # 'retime': keep each frame's best pose and stretch the time between frames where the
+    # robot needs longer than the human took (the output clock then runs slower than the clip's).
+    timing: str = "source"
+    w_time: float = 0.05  # retime: loss units per second of added time, in the selection
+
+    def __post_init__(self) -> None:
+        if not self.velocity_scale > 0:
+            raise ValueError(f"velocity_scale must be > 0, got {self.velocity_scale}")
+        if self.timing not in ("source", "retime"):
+            raise ValueError(f"timing must be 'source' or 'retime', got {self.timing!r}")
+        if not 0 < self.refine_speed_fraction <= 1:
+            raise ValueError(f"refine_speed_fraction must be in (0, 1], got {self.refine_speed_fraction}")
+
+
+def _wrap(d: np.ndarray) -> np.ndarray:
+    return (d + math.pi) % (2 * math.pi) - math.pi
+
+
+def joint_steps(q_rad: np.ndarray, continuous: np.ndarray) -> np.ndarray:
+    """Per-step joint change ``(T-1, dof)``; continuous joints modulo 2 pi."""
+    d = np.diff(q_rad, axis=0)
+    return np.where(continuous, _wrap(d), d)
+
+
+def velocity_violations(
+    q_rad: np.ndarray, t_s: np.ndarray, v_max: np.ndarray, continuous: np.ndarray, tol: float = 1e-9
+) -> np.ndarray:
+    """``(T-1,)`` bool: steps between consecutive valid frames where some joint moves faster
+    than its limit (``tol`` relative slack for rounding). Invalid (NaN) frames are skipped."""
+    ok = np.isfinite(q_rad).all(axis=1)
+    idx = np.flatnonzero(ok)
+    out = np.zeros(max(len(q_rad) - 1, 0), dtype=bool)
+    if len(idx) < 2:
+        return out
+    d = np.abs(joint_steps(q_rad[idx], continuous))
+    dt = np.diff(t_s[idx])[:, None]
+    bad = (d > v_max * dt * (1 + tol) + 1e-12).any(axis=1)
+    out[idx[1:][bad] - 1] = True
+    return out
+
+
+def select_path(
+    cand_q: np.ndarray,
+    cand_loss: np.ndarray,
+    t_s: np.ndarray,
+    v_max: np.ndarray,
+    continuous: np.ndarray,
+    cfg: SequenceConfig = SequenceConfig(),
+    q_prev: np.ndarray | None = None,
+    t_prev: float | None = None,
+) -> np.ndarray:
+    """Viterbi over candidates ``(T, K, dof)`` with losses ``(T, K)``; returns ``(T,)`` indices.
+
+    ``q_prev`` / ``t_prev``: the committed state before this chunk, which the first
+    transition is costed from. Rows whose losses are all non-finite are gaps (index -1).
+    """
+    T, K, _ = cand_q.shape
+    finite = np.isfinite(cand_loss)
+    valid = finite.any(axis=1)
+    cost = np.where(finite, cand_loss, np.inf)
+    choice = np.full(T, -1, dtype=np.int64)
+    back = np.zeros((T, K), dtype=np.int64)
+    acc = None  # (K,) accumulated cost of the last valid frame
+    last = None  # index of the last valid frame
+    prev_q, prev_t = q_prev, t_prev
+
+    def trans(qa: np.ndarray, qb: np.ndarray, dt: float) -> np.ndarray:
+        # qa (Ka, n), qb (Kb, n) -> (Ka, Kb)
+        d = qb[None, :, :] - qa[:, None, :]
+        d = np.where(continuous, _wrap(d), d)
+        speed = np.abs(d) / (v_max * max(dt, 1e-9))
+        if cfg.timing == "retime":  # the cost of a step is the time it adds
+            return cfg.w_time * np.maximum(speed.max(-1) - 1.0, 0.0) * dt
+        return cfg.w_speed * (speed**2).mean(-1) + cfg.w_violation * np.maximum(speed.max(-1) - 1.0, 0.0)
+
+    for t in range(T):
+        if not valid[t]:
+            continue
+        if acc is None:
+            acc = cost[t].copy()
+            if prev_q is not None and prev_t is not None and np.isfinite(prev_q).all():
+                acc = acc + trans(prev_q[None], cand_q[t], t_s[t] - prev_t)[0]
+        else:
+            total = acc[:, None] + trans(cand_q[last], cand_q[t], t_s[t] - t_s[last])  # (K, K)
+            back[t] = np.argmin(total, axis=0)
+            acc = total[back[t], np.arange(K)] + cost[t]
+        last = t
+    if last is None:
+        return choice
+    choice[last] = int(np.argmin(acc))
+    nxt = last
+    for t in range(last - 1, -1, -1):
+        if valid[t]:
+            choice[t] = back[nxt, choice[nxt]]
+            nxt = t
+    return choice
+
+
+def unwrap_path(q_rad: np.ndarray, continuous: np.ndarray, q_prev: np.ndarray | None = None) -> np.ndarray:
+    """Continuous joints: add multiples of 2 pi so each valid step is the shortest one."""
+    q = q_rad.copy()
+    ref = q_prev
+    for t in range(len(q)):
+        if not np.isfinite(q[t]).all():
+            continue
+        if ref is not None and np.isfinite(ref).all():
+            q[t] = np.where(continuous, ref + _wrap(q[t] - ref), q[t])
+        ref = q[t]
+    return q
+
+
+def refine_path(
+    model: RobotModel,
+    targets: HumanFrames,
+    q_init_rad: torch.Tensor,
+    t_s: np.ndarray,
+    loss: LossConfig,
+    cfg: SequenceConfig = SequenceConfig(),
+    q_prev: np.ndarray | None = None,
+    t_prev: float | None = None,
+) -> torch.Tensor:
+    """Joint refinement of a chunk's valid frames ``(T, dof)`` (targets batch ``(T,)``).
+
+    Minimises sum_t loss_t(q_t) + w_speed sum mean (speed/limit)^2 + w_hinge sum relu(speed/limit - f)^2
+    over the whole chunk at once, ``q_prev`` (the last committed frame) fixed. The result
+    lies within the joint limits; a step that ends worse than the start is not taken.
+    """
+    kw = dict(dtype=model.dtype, device=model.device)
+    q0 = q_init_rad.to(**kw)
+    T, n = q0.shape
+    if T == 0:
+        return q0
+    v = model.velocity_limit * cfg.velocity_scale
+    t = torch.as_tensor(np.asarray(t_s, dtype=np.float64), **kw)
+    anchor = prev_dt = None
+    if q_prev is not None and t_prev is not None and np.isfinite(q_prev).all():
+        anchor = torch.as_tensor(q_prev, **kw)[None]
+        prev_dt = torch.as_tensor([float(t_s[0]) - float(t_prev)], **kw)
+    dt = torch.diff(t) if anchor is None else torch.cat([prev_dt, torch.diff(t)])
+    dt = dt.clamp(min=1e-9)[:, None]
+
+    b = model.bounded
+    c = torch.where(b, (model.lower + model.upper) / 2, torch.zeros_like(model.lower))
+    r = torch.where(b, (model.upper - model.lower) / 2, torch.ones_like(model.lower))
+    to_q = lambda z: torch.where(b, c + r * torch.sin(z), z)  # noqa: E731
+    u = ((q0 - c) / r).clamp(-1 + 1e-12, 1 - 1e-12)
+    z0 = torch.where(b, torch.asin(u), q0)
+    tgt = targets.to(**kw)
+
+    def objective(z: torch.Tensor, w_hinge: float) -> torch.Tensor:
+        q = to_q(z)
+        f = ocra_loss(model, q, tgt, loss).total.sum()
+        seq = q if anchor is None else torch.cat([anchor, q])
+        speed = torch.diff(seq, dim=0).abs() / (v * dt)
+        f = f + cfg.w_speed * (speed**2).mean(-1).sum()
+        return f + w_hinge * (torch.relu(speed - cfg.refine_speed_fraction) ** 2).sum()
+
+    z_best = z0
+    for w in cfg.w_hinge:
+        with torch.no_grad():
+            f0 = float(objective(z_best, w))
+        z = z_best.clone().requires_grad_(True)
+        opt = torch.optim.LBFGS(
+            [z], lr=1.0, max_iter=cfg.refine_iters, history_size=10, line_search_fn="strong_wolfe",
+            tolerance_grad=1e-12, tolerance_change=1e-15,
+        )
+
+        def closure():
+            opt.zero_grad()
+            f = objective(z, w)
+            f.backward()
+            return f
+
+        with torch.enable_grad():
+            opt.step(closure)
+        with torch.no_grad():
+            f1 = objective(z, w)
+        if torch.isfinite(f1) and float(f1) <= f0:  # never accept a worse path
+            z_best = z.detach()
+    return model.clamp(to_q(z_best))
+
+
+def retime(
+    q_rad: np.ndarray,
+    t_s: np.ndarray,
+    v_max: np.ndarray,
+    continuous: np.ndarray,
+    t_prev_out: float | None = None,
+    q_prev: np.ndarray | None = None,
+    t_prev: float | None = None,
+) -> np.ndarray:
+    """New frame times: each step takes ``max(source dt, max_j |dq_j| / v_j)``.
+
+    The poses are kept; only the clock between them stretches where the robot needs longer
+    than the human took. ``t_prev_out``: output time of the last committed frame
+    (``q_prev``, source time ``t_prev``). NaN rows are gaps that keep their source duration.
+    """
+    t_out = np.empty_like(np.asarray(t_s, dtype=np.float64))
+    ref, ref_t, ref_out = q_prev, t_prev, t_prev_out
+    for k in range(len(t_s)):
+        if ref_t is None:
+            t_out[k] = t_s[k]
+        else:
+            dt = float(t_s[k]) - float(ref_t)
+            need = 0.0
+            if np.isfinite(q_rad[k]).all() and ref is not None and np.isfinite(ref).all():
+                d = np.abs(joint_steps(np.stack([ref, q_rad[k]]), continuous)[0])
+                need = float((d / v_max).max())
+            t_out[k] = ref_out + max(dt, need)
+        if np.isfinite(q_rad[k]).all() or ref is None:
+            ref = q_rad[k]
+        ref_t, ref_out = t_s[k], t_out[k]
+    return t_out
+
+
+def enforce_velocity(
+    q_rad: np.ndarray,
+    t_s: np.ndarray,
+    v_max: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    q_prev: np.ndarray | None = None,
+    t_prev: float | None = None,
+) -> tuple[np.ndarray, int]:
+    """Forward pass: clip every step to ``v_max * dt``. Returns ``(q, frames changed)``.
+
+    Each clipped point lies on the segment between two in-limit points, so it is within
+    the limits too. NaN rows are gaps and stay NaN.
+    """
+    q = q_rad.copy()
+    ref, ref_t = q_prev, t_prev
+    changed = 0
+    for t in range(len(q)):
+        if not np.isfinite(q[t]).all():
+            continue
+        if ref is not None and ref_t is not None and np.isfinite(ref).all():
+            step = v_max * max(float(t_s[t]) - float(ref_t), 0.0)
+            d = q[t] - ref
+            dc = np.clip(d, -step, step)
+            if np.any(np.abs(dc - d) > 0):
+                q[t] = np.clip(ref + dc, lower, upper)
+                changed += 1
+        ref, ref_t = q[t], t_s[t]
+    return q, changed

@@ -1,0 +1,111 @@
+"""Whole-clip retargeting: modes, chunking, invalid frames, velocity limits."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from ocra_torch.human import HumanFrames
+from ocra_torch.loss import LossConfig
+from ocra_torch.normalize import NormalizeConfig
+from ocra_torch.objective import fk_targets
+from ocra_torch.offline.retarget import RetargetConfig, retarget_clip
+from ocra_torch.offline.sequence import SequenceConfig, velocity_violations
+from ocra_torch.solvers.lbfgs import LbfgsConfig
+
+FAST = LbfgsConfig(num_starts=8, max_iter=120)
+# The robot's own FK targets are reachable as they are; 'metric' keeps them unscaled (the
+# default 'direction' rescales the forearm to the robot's longest elbow-EE distance).
+METRIC = NormalizeConfig("metric")
+
+
+def Cfg(**kw):
+    return RetargetConfig(**{"multistart": FAST, "normalize": METRIC, **kw})
+
+
+def reachable_stream(model, T=90, fps=30.0, seed=3):
+    """FK targets of a smooth joint motion well inside the limits (and below the velocity limits)."""
+    t = np.arange(T) / fps
+    rng = np.random.default_rng(seed)
+    mid = (model.lower_np + model.upper_np) / 2
+    amp = 0.25 * (model.upper_np - model.lower_np) / 2
+    f = rng.uniform(0.1, 0.3, model.dof)
+    q = mid + amp * np.sin(2 * np.pi * f * t[:, None] + rng.uniform(0, 6, model.dof))
+    qt = torch.as_tensor(q, dtype=model.dtype)
+    return t, q, fk_targets(model, qt)
+
+
+@pytest.mark.parametrize("mode", ["multistart", "sequence", "per-frame"])
+def test_modes_solve_a_reachable_stream(rx200, mode):
+    t, q_true, tgt = reachable_stream(rx200)
+    cfg = Cfg(mode=mode, chunk_frames=40, overlap_frames=8)
+    r = retarget_clip(rx200, t, tgt, LossConfig(), cfg)
+    tr = r.trajectory
+    assert tr.valid.all() and r.invalid_frames == 0 and r.unreachable_frames == 0
+    assert tr.joint_names == rx200.joint_names
+    limit_mm = 3.0 if mode == "per-frame" else 1.0  # SLSQP with the reference's ftol stops a few mm short
+    assert np.median(tr.ee_error_m) * 1e3 < limit_mm
+    assert (tr.q_rad >= rx200.lower_np - 1e-12).all() and (tr.q_rad <= rx200.upper_np + 1e-12).all()
+    if mode == "sequence":
+        assert r.velocity_violations == 0
+        assert np.array_equal(tr.t_s, t)
+
+
+def test_sequence_never_exceeds_velocity_limits_when_the_target_is_too_fast(rx200):
+    """The same motion played 6x faster than the robot can follow: multi-start per frame
+    violates the limits, sequence mode keeps every step within them (source timing), and
+    retiming keeps the per-frame poses and stretches the clock instead."""
+    t, _, tgt = reachable_stream(rx200, T=60)
+    fast_t = t / 6.0
+    base = Cfg(chunk_frames=25, overlap_frames=5)
+    ms = retarget_clip(rx200, fast_t, tgt, LossConfig(), replace(base, mode="multistart"))
+    seq = retarget_clip(rx200, fast_t, tgt, LossConfig(), base)
+    rt = retarget_clip(rx200, fast_t, tgt, LossConfig(), replace(base, sequence=SequenceConfig(timing="retime")))
+    assert ms.velocity_violations > 10
+    assert seq.velocity_violations == 0
+    assert np.mean(seq.trajectory.loss) > np.mean(ms.trajectory.loss)  # it cannot follow: it lags
+    cont = ~rx200.bounded.numpy()
+    assert not velocity_violations(seq.trajectory.q_rad, fast_t, rx200.velocity_np, cont).any()
+    assert rt.velocity_violations == 0
+    assert rt.extra["time_stretch"] > 1.5
+    assert np.mean(rt.trajectory.loss) <= 1.05 * np.mean(ms.trajectory.loss) + 1e-9
+
+
+def test_chunk_size_does_not_change_a_sequence(rx200):
+    """Chunks start from the previous chunk's last frame: no jump at a border."""
+    t, _, tgt = reachable_stream(rx200, T=80)
+    a = retarget_clip(rx200, t, tgt, LossConfig(), Cfg(chunk_frames=80))
+    b = retarget_clip(rx200, t, tgt, LossConfig(), Cfg(chunk_frames=20, overlap_frames=6))
+    assert b.velocity_violations == 0
+    step = np.abs(np.diff(b.trajectory.q_rad, axis=0)).max(axis=1)
+    assert step[[19, 39, 59]].max() < 3 * np.median(step) + 1e-3
+    assert np.median(b.trajectory.ee_error_m) < 1e-3 and np.median(a.trajectory.ee_error_m) < 1e-3
+
+
+@pytest.mark.parametrize("mode", ["multistart", "sequence", "per-frame"])
+def test_invalid_frames_are_reported_and_never_solved(rx200, mode):
+    t, _, tgt = reachable_stream(rx200, T=40)
+    s, e, h, q = (a.clone() for a in (tgt.p_shoulder_m, tgt.p_elbow_m, tgt.p_hand_m, tgt.quat_hand_xyzw))
+    h[5] = float("nan")
+    e[12] = s[12]  # zero-length upper arm
+    q[20] = 0.0  # zero quaternion
+    bad = HumanFrames(s, e, h, q)
+    r = retarget_clip(rx200, t, bad, LossConfig(), Cfg(mode=mode, chunk_frames=16))
+    tr = r.trajectory
+    assert r.invalid_frames == 3
+    assert not tr.valid[[5, 12, 20]].any() and tr.valid.sum() == 37
+    assert np.isnan(tr.q_rad[[5, 12, 20]]).all() and np.isnan(tr.loss[[5, 12, 20]]).all()
+    assert np.isfinite(tr.q_rad[tr.valid]).all()
+
+
+def test_bad_clip_shapes_and_times(rx200):
+    t, _, tgt = reachable_stream(rx200, T=10)
+    with pytest.raises(ValueError, match="batch shape"):
+        retarget_clip(rx200, t[:5], tgt, LossConfig())
+    t2 = t.copy()
+    t2[4] = t2[3]
+    with pytest.raises(ValueError, match="frame 4"):
+        retarget_clip(rx200, t2, tgt, LossConfig())
+    with pytest.raises(ValueError, match="mode"):
+        RetargetConfig(mode="fastest")
