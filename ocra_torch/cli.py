@@ -1,4 +1,4 @@
-"""The ``ocra`` command: ``ocra demo``, ``ocra retarget``, ``ocra robots``, ``ocra bench``, ``ocra parity``."""
+"""The ``ocra`` command: ``ocra demo``, ``ocra retarget``, ``ocra robots``, ``ocra bench``, ``ocra parity``, ``ocra live``."""
 
 from __future__ import annotations
 
@@ -107,6 +107,29 @@ def cmd_retarget(args: argparse.Namespace) -> int:
     return 1 if any(x.status == "failed" for x in results) else 0
 
 
+def cmd_live(args: argparse.Namespace) -> int:
+    from .live import LiveConfig, run_live
+    from .retargeter import RetargeterConfig
+
+    torch.set_num_threads(args.threads)
+    args.device = "cpu"
+    model, cfg = _load(args)
+    live = LiveConfig(
+        source=args.source,
+        viewer=args.viewer,
+        rrd_path=args.rrd,
+        side=args.side,
+        realtime=not args.fast,
+        calibrate=args.calibrate,
+        max_frames=args.max_frames,
+        duration_s=args.duration,
+        preview=args.preview,
+    )
+    summary = run_live(model, cfg.loss, live, RetargeterConfig(warm_solver=args.warm_solver))
+    print(f"ocra live: {summary}")
+    return 0 if summary.commanded > 0 else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ocra", description="OCRA human-to-robot arm motion retargeting (PyTorch)."
@@ -150,6 +173,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="redo inputs whose outputs are already complete")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_retarget)
+
+    p = sub.add_parser("live", help="camera/video/synthetic arm -> tracker -> retargeter -> rerun viewer, no ROS")
+    _add_robot_args(p)
+    p.add_argument("--source", default="webcam", help="synthetic | webcam | webcam:N | oakd | oakd:rgb | VIDEO | images")
+    p.add_argument("--viewer", choices=("spawn", "serve", "save"), default="spawn", help="native viewer, web viewer, or --rrd file")
+    p.add_argument("--rrd", default=None, help="with --viewer save: the .rrd file to write")
+    p.add_argument("--side", choices=("right", "left"), default="right", help="the operator's arm (default right)")
+    p.add_argument("--fast", action="store_true", help="video/synthetic: as fast as possible, not at the source's pace")
+    p.add_argument("--calibrate", action=argparse.BooleanOptionalAction, default=None, help="T-pose first (default: cameras only)")
+    p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
+    p.add_argument("--duration", type=float, default=8.0, help="synthetic: motion length in seconds")
+    p.add_argument("--preview", action="store_true", help="show the camera image with the skeleton (c: calibrate, q: quit)")
+    p.add_argument("--warm-solver", choices=("slsqp", "lbfgs"), default="slsqp", help="warm-start solver")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1: fastest for one-frame solves)")
+    p.set_defaults(func=cmd_live)
 
     p = sub.add_parser("robots", help="list the built-in robots")
     p.set_defaults(func=cmd_robots)

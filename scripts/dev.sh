@@ -11,7 +11,9 @@ PY=${PYTHON:-python3}
 # The CPU wheel of torch (pip takes it from this machine's disk). A plain `torch` would
 # pull a CUDA build of several GB; elsewhere set OCRA_TORCH to the torch you want.
 TORCH_SPEC=${OCRA_TORCH:-torch==2.13.0}
-EXTRAS=${OCRA_EXTRAS:-dev,parity,viz,ros,cluster}
+# camera, ros2 and ros2-test: MediaPipe and real rclpy for the tracker and ROS 2 node tests (in one
+# venv: the ROS wheels' re-exec hook adds about 20 ms to each Python start, measured).
+EXTRAS=${OCRA_EXTRAS:-dev,parity,viz,ros,cluster,camera,ros2,ros2-test}
 
 want="$(cat pyproject.toml setup.py scripts/dev.sh | sha256sum | cut -d' ' -f1) $TORCH_SPEC $EXTRAS"
 stamp="$VENV/.ocra-setup"

@@ -136,7 +136,8 @@ def test_parallel_jobs_give_the_same_trajectories(dataset, tmp_path):
     assert [r.status for r in res] == ["done", "done"]
     for name in ("a", "b"):
         a, b = read_npz(serial / name / f"{name}.npz"), read_npz(par / name / f"{name}.npz")
-        assert np.allclose(a.q_rad, b.q_rad, atol=1e-9)
+        # Worker processes use fewer torch threads: sums reduce in another order (differences ~1e-7 rad).
+        assert np.allclose(a.q_rad, b.q_rad, atol=1e-5)
 
 
 def test_offline_config_yaml_errors(tmp_path):

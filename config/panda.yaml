@@ -1,0 +1,71 @@
+# ROS 2 parameters for Franka Emika Panda: every node of ocra_torch, SPEC section 1 defaults.
+# One /** section: each node reads the names it declares; -p name:=value on the command line wins.
+#   ros2 launch ocra_torch sim.launch.py robot:=panda
+#   ocra_sim_node --ros-args --params-file config/panda.yaml
+# Joints: panda_joint1, panda_joint2, panda_joint3, panda_joint4, panda_joint5, panda_joint6, panda_joint7; loss weights come from the robot config
+# (0.67, 0.33, 1.34); add alpha: / beta: / gamma: to override.
+/**:
+  ros__parameters:
+    # robot and skeleton (all nodes)
+    robot: panda  # built-in robot name or robot YAML file
+    urdf: ""  # another arm: its URDF file (needs ee_link); overrides robot
+    ee_link: ""  # end-effector link (with urdf, or to override the robot's)
+    chain: ""  # chain-point preset of the robot config ('' = default)
+    skeleton_topic: /human/skeletal_data  # geometry_msgs/PoseArray: shoulder, elbow, hand
+    frame_id: mocap_world  # the skeleton's frame_id; messages in another frame are dropped
+    gripper_topic: /human/gripper_cmd  # std_msgs/Bool: True = open
+    state_topic: /mocap/state  # std_msgs/String: CALIBRATION or TRACKING
+    side: right  # the human arm the skeleton describes: right or left (a left arm is mirrored)
+    # control nodes (ocra_node and ocra_sim_node)
+    normalize: direction  # direction | uniform | metric | none (skeleton already in robot frame and lengths)
+    obey_mocap_state: true  # send nothing while the tracker reports CALIBRATION
+    commanded_topic: /ocra/commanded_joints  # sensor_msgs/JointState: every command sent
+    solve_info_topic: /ocra/solve_info  # std_msgs/Float64MultiArray: ok, loss terms, EE error, solve time
+    joint_states_topic: /joint_states  # sensor_msgs/JointState: the robot's measured joints (read by name)
+    watchdog_s: 0.5  # no valid skeleton for this long: stop sending and hold
+    loss_kind: exact  # exact | reference (SPEC section 4 as written)
+    warm_solver: slsqp  # slsqp (the reference's) | lbfgs
+    max_speed_scale: 1.0  # per-step joint speed limit as a multiple of the URDF velocity (<= 0: off)
+    reach_margin: 1.05  # targets farther than margin x robot reach are not solved
+    torch_threads: 1  # torch CPU threads (1: fastest for one-frame solves; 0 = torch's default)
+    # ocra_sim_node
+    trajectory_topic: /arm_controller/joint_trajectory  # trajectory_msgs/JointTrajectory, one point
+    time_from_start_s: 0.15  # time_from_start of the trajectory point
+    group_command_topic: ""  # also publish std_msgs/Float64MultiArray here (a joint-group controller); '' = off
+    # ocra_node
+    arm_action: /joint_impedance_controller/follow_joint_trajectory  # control_msgs/action/FollowJointTrajectory
+    min_goal_duration_s: 2.0  # goal duration = max(this, ceil(max |q_goal - q_now| / goal_max_velocity))
+    goal_max_velocity_rad_s: 1.0  # v_max of the goal-duration rule (SPEC gives no value; 1 rad/s)
+    round_up_goal_duration: true  # the reference rounds the duration up to whole seconds
+    goal_time_tolerance_s: 1.0  # goal_time_tolerance of each goal
+    wait_for_goal_result: true  # no new solve while an arm goal is running (the reference)
+    gripper_action: /gripper_controller/gripper_cmd  # control_msgs/action/GripperCommand; '' = no gripper
+    gripper_open_position: 0.0  # GripperCommand position for open
+    gripper_closed_position: 1.0  # GripperCommand position for closed
+    gripper_max_effort: 50.0  # GripperCommand max_effort
+    server_wait_s: 10.0  # how long to wait for each action server at start (then keep trying)
+    require_joint_states: true  # send no goal before the robot's joint states are known
+    # camera_tracker
+    source: oakd  # oakd | oakd:rgb | webcam | webcam:N | a video file | an image, folder or glob
+    realtime: true  # video files: pace the frames at the file's rate
+    loop_video: false  # video files: start again at the end
+    image_fps: 1.0  # image sources: frames per second
+    require_calibration: true  # hold a T-pose before tracking starts
+    calibration_frames: 45  # consecutive T-pose frames needed
+    use_depth: true  # correct the arm with the aligned depth where valid (OAK-D)
+    pose_model: ""  # '' = legacy MediaPipe pose from the wheel; else a pose_landmarker .task file
+    hand_model: ""  # '' = legacy MediaPipe hands from the wheel; else a hand_landmarker .task file
+    pinch_close_below: 0.4  # pinch ratio below this: closed
+    pinch_open_above: 0.7  # pinch ratio above this: open
+    pinch_vote_frames: 5  # majority vote over this many frames
+    preview: false  # show the camera image with the skeleton (keys: c = recalibrate, q = quit)
+    # fake_skeleton_pub
+    mode: arc  # arc | demo | replay
+    file: ""  # replay: the recorded file (BVH, rosbag2, CSV, NPZ, video)
+    rate_hz: 30.0  # publishing rate
+    loop: true  # start again at the end
+    duration_s: 8.0  # demo: motion length
+    gripper_period_s: 4.0  # arc/demo: the gripper toggles every half period (0 = always open)
+    # visualizer
+    viewer: spawn  # spawn (native viewer) | serve (web viewer) | save (.rrd file)
+    rrd_path: ""  # save: the .rrd file to write

@@ -1,0 +1,113 @@
+"""The control nodes' logic that needs no ROS: newest-only hand-over, watchdog, command clock, goal timing."""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import replace
+
+import numpy as np
+
+from ocra_torch.retargeter import RetargeterConfig
+
+from .settings import ControlSettings
+
+
+class LatestSlot:
+    """Hands the newest item from the executor thread to the solver thread; older ones are dropped."""
+
+    def __init__(self) -> None:
+        self._cv = threading.Condition()
+        self._item = None
+        self.dropped = 0  # items overwritten before the solver took them
+
+    def put(self, item) -> None:
+        with self._cv:
+            if self._item is not None:
+                self.dropped += 1
+            self._item = item
+            self._cv.notify()
+
+    def take(self, timeout_s: float):
+        """The newest item (and empty the slot), or None after ``timeout_s``."""
+        with self._cv:
+            if self._item is None:
+                self._cv.wait(timeout_s)
+            item, self._item = self._item, None
+            return item
+
+    def clear(self) -> None:
+        with self._cv:
+            self._item = None
+
+
+class Watchdog:
+    """Stale when no valid input arrived for ``timeout_s``. ``feed`` and ``check`` report changes."""
+
+    def __init__(self, timeout_s: float) -> None:
+        if not timeout_s > 0:
+            raise ValueError(f"watchdog timeout must be > 0 s, got {timeout_s}")
+        self.timeout_s = timeout_s
+        self._last: float | None = None
+        self.stale = True  # nothing received yet: nothing may be sent
+
+    def feed(self, t_s: float) -> bool:
+        """A valid input at ``t_s``; True when this ends a stale period."""
+        self._last = t_s
+        was, self.stale = self.stale, False
+        return was
+
+    def check(self, t_s: float) -> bool:
+        """True when the input has just gone stale at ``t_s``."""
+        if self.stale or self._last is None:
+            return False
+        if t_s - self._last > self.timeout_s:
+            self.stale = True
+            return True
+        return False
+
+    def since_last_s(self, t_s: float) -> float:
+        return math.inf if self._last is None else t_s - self._last
+
+
+def goal_duration_s(q_goal: np.ndarray, q_now: np.ndarray, v_max_rad_s: float, min_s: float, round_up: bool) -> float:
+    """The reference's rule: ``max(min_s, ceil(max |q_goal - q_now| / v_max))`` (no ceil when not ``round_up``)."""
+    t = float(np.max(np.abs(np.asarray(q_goal) - q_now))) / v_max_rad_s
+    return max(min_s, math.ceil(t) if round_up else t)
+
+
+def retargeter_config(s: ControlSettings) -> RetargeterConfig:
+    """The stream solver's settings from the node parameters.
+
+    The Retargeter's own lost-stream test is off (``stale_after_s`` infinite): the node's
+    watchdog decides, and after it fired the node starts a fresh Retargeter seeded with where
+    the robot is (``CommandClock`` keeps slow solves from looking like a lost stream).
+    """
+    speed = s.max_speed_scale if s.max_speed_scale > 0 else None
+    return RetargeterConfig(warm_solver=s.warm_solver, stale_after_s=math.inf, max_speed_scale=speed, reach_margin=s.reach_margin)
+
+
+class CommandClock:
+    """The time given to the Retargeter's per-step velocity limit.
+
+    It advances by the real time between solves, but by at most ``max_step_s``: a command
+    that the controller executes within ``max_step_s`` (the sim trajectory's time_from_start)
+    must not carry a step sized for a longer gap after a slow solve.
+    """
+
+    def __init__(self, max_step_s: float = math.inf) -> None:
+        self.max_step_s = max_step_s
+        self._t = 0.0
+        self._wall: float | None = None
+
+    def tick(self, wall_s: float) -> float:
+        if self._wall is not None:
+            self._t += min(max(wall_s - self._wall, 0.0), self.max_step_s)
+        self._wall = wall_s
+        return self._t
+
+
+def loss_config(base, s: ControlSettings):
+    """The robot config's loss weights, with the parameters that are set (not NaN) replacing them."""
+    over = {k: getattr(s, k) for k in ("alpha", "beta", "gamma") if math.isfinite(getattr(s, k))}
+    return replace(base, kind=s.loss_kind, **over)

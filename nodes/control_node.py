@@ -1,0 +1,218 @@
+"""What ocra_node and ocra_sim_node share: skeleton in, safe joint command out.
+
+Executor thread: the subscriptions (skeleton with depth 1, gripper, mocap state, joint
+states) and the watchdog timer; they only validate and store. Solver thread: takes the
+newest valid skeleton, solves with the library's ``Retargeter`` (reach filter, joint
+limits, per-step velocity limit, ``ok=False`` on bad input) and hands the command to the
+subclass's ``send_command``. Safety:
+- no command from an invalid message (wrong frame_id, fewer than 3 poses, NaN, a
+  degenerate arm): it is dropped with a warning and does not feed the watchdog;
+- watchdog: no valid skeleton for ``watchdog_s`` -> nothing is sent (the robot holds its
+  last command) until a valid one arrives; both changes are logged;
+- an exception anywhere in a solve is logged and the node carries on.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+import traceback
+
+import numpy as np
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from geometry_msgs.msg import PoseArray
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, Float64MultiArray, String
+
+from ocra_torch.retargeter import Retargeter, RetargetResult
+from ocra_torch.robots import load_robot
+from ocra_torch.tracking.target import TargetMaker
+
+from .control import CommandClock, LatestSlot, Watchdog, loss_config, retargeter_config
+from .conversions import BadSkeleton, joint_state, pose_array_to_frames, positions_by_name, s_to_stamp, solve_info, stamp_to_s
+from .params import declare
+from .settings import ControlSettings
+
+# Newest only: a slow solve must never build a backlog. Best effort accepts reliable and
+# best-effort publishers alike.
+NEWEST_ONLY = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+CALIBRATION = "CALIBRATION"
+
+
+def load_robot_from(s) -> tuple:
+    """(RobotModel, RobotConfig) named by the robot parameters."""
+    return load_robot(s.robot or None, urdf=s.urdf or None, ee_link=s.ee_link or None, chain=s.chain or None)
+
+
+class ControlNode(Node):
+    """Base of the two control nodes; subclasses implement ``send_command``."""
+
+    def __init__(self, node_name: str, settings_cls: type[ControlSettings] = ControlSettings, **node_kwargs) -> None:
+        super().__init__(node_name, **node_kwargs)
+        s = self.settings = declare(self, settings_cls)
+        if s.torch_threads > 0:
+            import torch
+
+            torch.set_num_threads(s.torch_threads)
+        self.model, robot_cfg = load_robot_from(s)
+        self.joint_names = self.model.joint_names
+        self.loss = loss_config(robot_cfg.loss, s)
+        self.rt_cfg = retargeter_config(s)
+        self.targets = TargetMaker(self.model.proportions(), s.normalize)
+        self.watchdog = Watchdog(s.watchdog_s)
+        self.slot = LatestSlot()
+        self.q_measured: np.ndarray | None = None
+        self.mocap_state = ""
+        self.gripper_open: bool | None = None
+        self.counts = {"received": 0, "bad": 0, "solved": 0, "failed": 0, "sent": 0, "errors": 0}
+        self.q_last_cmd: np.ndarray | None = None
+        self._retargeter: Retargeter | None = None
+        self._restart = False  # set by the watchdog's resume: the solver thread starts a fresh stream
+        self.clock = CommandClock(self.max_step_s())
+        self._ever_fed = False
+        log = self.get_logger()
+
+        self.create_subscription(PoseArray, s.skeleton_topic, self._on_skeleton, NEWEST_ONLY)
+        self.create_subscription(Bool, s.gripper_topic, self._on_gripper, 10)
+        self.create_subscription(String, s.state_topic, self._on_state, 10)
+        self.create_subscription(JointState, s.joint_states_topic, self._on_joint_states, NEWEST_ONLY)
+        self.pub_commanded = self.create_publisher(JointState, s.commanded_topic, 10)
+        self.pub_info = self.create_publisher(Float64MultiArray, s.solve_info_topic, 10)
+        self.create_timer(min(0.05, s.watchdog_s / 4), self._on_watchdog_timer)
+
+        self._running = True
+        self._worker = threading.Thread(target=self._worker_loop, name=f"{node_name}-solver", daemon=True)
+        log.info(
+            f"{self.model.name}: joints {list(self.joint_names)}; skeleton {s.skeleton_topic} (frame {s.frame_id!r}, "
+            f"normalize {s.normalize}); watchdog {s.watchdog_s} s"
+        )
+
+    # ------------------------------------------------------------------ executor thread
+    def _on_skeleton(self, msg: PoseArray) -> None:
+        self.counts["received"] += 1
+        try:
+            frames = pose_array_to_frames(msg, self.settings.frame_id, self.settings.side)
+        except BadSkeleton as exc:
+            self.counts["bad"] += 1
+            self.get_logger().warn(f"dropped a skeleton message: {exc}", throttle_duration_sec=2.0)
+            return
+        if self.settings.obey_mocap_state and self.mocap_state == CALIBRATION:
+            return
+        now = time.monotonic()
+        if self.watchdog.feed(now):
+            self.get_logger().info("skeleton stream back: sending commands again" if self._ever_fed else "skeleton stream started")
+            self._restart = self._ever_fed
+            if self.gripper_open is not None:
+                self.on_gripper_change(self.gripper_open)  # a change made while holding goes out now
+        self._ever_fed = True
+        stamp_s = stamp_to_s(msg.header.stamp)
+        self.slot.put((frames, stamp_s if stamp_s > 0 else time.time()))
+
+    def _on_watchdog_timer(self) -> None:
+        if self.watchdog.check(time.monotonic()):
+            self.slot.clear()
+            self.get_logger().warn(
+                f"watchdog: no valid skeleton on {self.settings.skeleton_topic} for {self.settings.watchdog_s} s; "
+                "holding (no commands sent) until it comes back"
+            )
+            self.on_stale()
+
+    def _on_gripper(self, msg: Bool) -> None:
+        if self.gripper_open is not None and bool(msg.data) == self.gripper_open:
+            return
+        self.gripper_open = bool(msg.data)
+        if not self.watchdog.stale:
+            self.on_gripper_change(self.gripper_open)
+
+    def _on_state(self, msg: String) -> None:
+        if msg.data != self.mocap_state:
+            self.get_logger().info(f"mocap state: {msg.data}")
+        self.mocap_state = msg.data
+
+    def _on_joint_states(self, msg: JointState) -> None:
+        q = positions_by_name(msg, self.joint_names)
+        if q is not None:
+            self.q_measured = q
+
+    # ------------------------------------------------------------------ solver thread
+    def _worker_loop(self) -> None:
+        while self._running:
+            item = self.slot.take(0.1)
+            if item is None:
+                continue
+            try:
+                self._solve_and_send(*item)
+            except Exception as exc:  # the node must survive anything a solve throws
+                if not self.context.ok():
+                    return  # shutting down: publishers are gone
+                self.counts["errors"] += 1
+                self.get_logger().error(f"solve failed with {type(exc).__name__}: {exc}\n{traceback.format_exc()}")
+
+    def retargeter(self) -> Retargeter | None:
+        """Built at the first solve and after the watchdog: multi-start first, seeded and
+        rate-limited from the measured joints when known, else from the last command."""
+        if self._restart:
+            self._restart, self._retargeter = False, None
+        if self._retargeter is None:
+            if self.needs_joint_states() and self.q_measured is None:
+                self.get_logger().warn(
+                    f"waiting for the robot's joint states on {self.settings.joint_states_topic} before commanding",
+                    throttle_duration_sec=2.0,
+                )
+                return None
+            seed = self.q_measured if self.q_measured is not None else self.q_last_cmd
+            self._retargeter = Retargeter(self.model, self.loss, self.rt_cfg, q_initial_rad=seed)
+        return self._retargeter
+
+    def _solve_and_send(self, frames, stamp_s: float) -> None:
+        if self.watchdog.stale:
+            return
+        rt = self.retargeter()
+        if rt is None:
+            return
+        result = rt.solve(self.targets(frames), t_s=self.clock.tick(time.monotonic()))
+        self.pub_info.publish(solve_info(result, stamp_s))
+        if not result.ok:
+            self.counts["failed"] += 1
+            self.get_logger().warn(f"no command: {result.reason}", throttle_duration_sec=2.0)
+            return
+        self.counts["solved"] += 1
+        if self.watchdog.stale:
+            return
+        if self.send_command(result.q_rad, result):
+            self.counts["sent"] += 1
+            self.q_last_cmd = result.q_rad
+            self.pub_commanded.publish(joint_state(self.joint_names, result.q_rad, s_to_stamp(stamp_s)))
+            self.after_command()
+
+    # ------------------------------------------------------------------ for subclasses
+    def needs_joint_states(self) -> bool:
+        return False
+
+    def max_step_s(self) -> float:
+        """The longest time one command's velocity-limited step may cover (see CommandClock)."""
+        return math.inf
+
+    def send_command(self, q_rad: np.ndarray, result: RetargetResult) -> bool:
+        """Send one command; True when it went out. Runs on the solver thread."""
+        raise NotImplementedError
+
+    def after_command(self) -> None:
+        """Called on the solver thread after a command went out and was published."""
+
+    def on_stale(self) -> None:
+        """The watchdog fired (executor thread)."""
+
+    def on_gripper_change(self, is_open: bool) -> None:
+        """The operator's gripper command changed (executor thread)."""
+
+    def start_solver(self) -> None:
+        """Start the solver thread; subclasses call this at the end of their constructor."""
+        self._worker.start()
+
+    def shutdown(self) -> None:
+        self._running = False
+        if self._worker.is_alive():
+            self._worker.join(timeout=5.0)

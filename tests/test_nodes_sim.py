@@ -1,0 +1,265 @@
+"""ocra_sim_node against a skeleton stream, with real rclpy in a loopback-only namespace.
+
+The driver (this file run as a script) starts the installed ``ocra_sim_node`` executable with
+``config/rx200.yaml`` and publishes a skeleton made by the robot's own FK along a smooth
+joint motion q*(t) (so every target is reachable and the right answer is known), in phases:
+track, pause (watchdog), resume, bad messages only, bad and good mixed. It records every
+message in and out; the tests below assert on that record.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_nodes_harness import REPO, run_driver  # noqa: E402
+
+FPS = 30.0
+PHASES = (("warmup", 4.0), ("track", 4.0), ("pause", 1.5), ("resume", 4.0), ("bad", 1.2), ("mixed", 2.0))
+BAD_KINDS = ("nan", "two_poses", "wrong_frame", "zero_quat")
+WATCHDOG_S = 0.5
+
+
+def joint_motion(model, t_s: np.ndarray) -> np.ndarray:
+    """A smooth q*(t) (T, dof) inside the joint limits, slow enough for the velocity limit."""
+    lo, hi = model.lower_np, model.upper_np
+    lo = np.where(np.isfinite(lo), lo, -math.pi)
+    hi = np.where(np.isfinite(hi), hi, math.pi)
+    mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    k = np.arange(model.dof)
+    amp = np.minimum(0.25 * half, 0.6)
+    q = mid + amp * np.sin(2 * math.pi * (0.08 + 0.02 * k) * t_s[:, None] + 0.7 * k)
+    q[:, 1] = mid[1] + 0.3 * half[1] + 0.15 * np.sin(2 * math.pi * 0.1 * t_s)  # shoulder lifted off its limit
+    return q
+
+
+def fk_skeleton(model, q: np.ndarray):
+    """(T, 3, 3) shoulder/elbow/EE landmark positions and (T, 4) EE quaternions (x, y, z, w)."""
+    import torch
+
+    from ocra_torch.rotations import matrix_to_quat_xyzw_np
+
+    qt = torch.as_tensor(q, dtype=torch.float64)
+    p = model.link_positions(qt, [model.shoulder_link, model.elbow_link, model.ee_link]).numpy()
+    R = model.fk(qt).R_root_ee.numpy()
+    return p, matrix_to_quat_xyzw_np(R)
+
+
+# ---------------------------------------------------------------------- driver (in the namespace)
+def driver(out_path: str) -> None:
+    import subprocess
+    import threading
+
+    import rclpy
+    from geometry_msgs.msg import Pose, PoseArray
+    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+    from trajectory_msgs.msg import JointTrajectory
+
+    from ocra_torch.robots import load_robot
+
+    model, _ = load_robot("rx200")
+    n_total = int(sum(d for _, d in PHASES) * FPS) + 10
+    t_grid = np.arange(n_total) / FPS
+    q_star = joint_motion(model, t_grid)
+    P, Q = fk_skeleton(model, q_star)
+
+    node_proc = subprocess.Popen(
+        [
+            str(Path(sys.executable).parent / "ocra_sim_node"),
+            "--ros-args",
+            "--params-file", str(REPO / "config" / "rx200.yaml"),
+            "-p", "normalize:=none",  # the FK skeleton is already in the robot's frame and lengths (and: -p beats the file)
+            "-p", f"watchdog_s:={WATCHDOG_S}",
+            "-p", "group_command_topic:=/forward_position_controller/commands",
+        ],
+        stdout=sys.stdout,
+        stderr=sys.stderr,
+    )
+    rclpy.init()
+    node = Node("sim_test_driver")
+    rec = {"traj": [], "cmd": [], "group": [], "info": [], "sent": []}
+    node.create_subscription(
+        JointTrajectory, "/arm_controller/joint_trajectory",
+        lambda m: rec["traj"].append([time.time(), list(m.joint_names), list(m.points[0].positions),
+                                      m.points[0].time_from_start.sec + 1e-9 * m.points[0].time_from_start.nanosec, len(m.points)]), 100)
+    node.create_subscription(
+        JointState, "/ocra/commanded_joints",
+        lambda m: rec["cmd"].append([time.time(), m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, list(m.position)]), 100)
+    node.create_subscription(
+        Float64MultiArray, "/forward_position_controller/commands", lambda m: rec["group"].append([time.time(), list(m.data)]), 100)
+    node.create_subscription(Float64MultiArray, "/ocra/solve_info", lambda m: rec["info"].append(list(m.data)), 100)
+    pub = node.create_publisher(PoseArray, "/human/skeletal_data", 10)
+    executor = MultiThreadedExecutor(num_threads=2)
+    executor.add_node(node)
+    spin = threading.Thread(target=executor.spin, daemon=True)
+    spin.start()
+
+    def message(k: int, kind: str, t_pub: float) -> PoseArray:
+        msg = PoseArray()
+        msg.header.frame_id = "wrong_frame" if kind == "wrong_frame" else "mocap_world"
+        sec = math.floor(t_pub)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = int(sec), int((t_pub - sec) * 1e9)
+        for i in range(2 if kind == "two_poses" else 3):
+            pose = Pose()
+            pose.position.x, pose.position.y, pose.position.z = (float(v) for v in P[k, i])
+            if i == 2:
+                x, y, z, w = (float(v) for v in Q[k])
+                pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = (
+                    (0.0, 0.0, 0.0, 0.0) if kind == "zero_quat" else (x, y, z, w))
+            else:
+                pose.orientation.w = 1.0
+            msg.poses.append(pose)
+        if kind == "nan":
+            msg.poses[1].position.y = float("nan")
+        return msg
+
+    try:
+        t_wait = time.time()
+        while pub.get_subscription_count() < 1:
+            if time.time() - t_wait > 60 or node_proc.poll() is not None:
+                raise RuntimeError("ocra_sim_node did not subscribe to the skeleton")
+            time.sleep(0.05)
+        rec["node_up_s"] = time.time() - t_wait
+        k, bad_i, phases = 0, 0, {}
+        for phase, dur in PHASES:
+            t_start = time.time()
+            phases[phase] = [t_start, t_start + dur]
+            n = int(dur * FPS)
+            for i in range(n):
+                time.sleep(max(0.0, t_start + i / FPS - time.time()))
+                if phase == "pause":
+                    k += 1  # the human keeps moving while nothing is received
+                    continue
+                kind = "good"
+                if phase == "bad" or (phase == "mixed" and i % 2 == 1):
+                    kind, bad_i = BAD_KINDS[bad_i % len(BAD_KINDS)], bad_i + 1
+                t_pub = time.time()
+                msg = message(k, kind, t_pub)
+                pub.publish(msg)
+                rec["sent"].append([t_pub, msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec, k, kind, phase])
+                k += 1
+        time.sleep(0.6)
+        rec["phases"] = phases
+    finally:
+        node_proc.terminate()
+        try:
+            node_proc.wait(10)
+        except subprocess.TimeoutExpired:
+            node_proc.kill()
+        executor.shutdown()
+        spin.join(5.0)
+        rclpy.try_shutdown()
+    rec["fps"] = FPS
+    rec["node_exit"] = node_proc.returncode
+    Path(out_path).write_text(json.dumps(rec))
+
+
+# ---------------------------------------------------------------------- tests (pytest process)
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    t0 = time.perf_counter()
+    data = run_driver(__file__, tmp_path_factory.mktemp("sim") / "sim.json", timeout_s=300)
+    data["wall_s"] = time.perf_counter() - t0
+    return data
+
+
+@pytest.fixture(scope="module")
+def rx200():
+    from ocra_torch.robots import load_robot
+
+    return load_robot("rx200")[0]
+
+
+def _in(t, window, margin_lo=0.0, margin_hi=0.0):
+    return window[0] + margin_lo <= t <= window[1] + margin_hi
+
+
+def test_trajectories_have_joint_names_one_point_and_limits(run, rx200):
+    traj = run["traj"]
+    assert len(traj) > 50, f"only {len(traj)} trajectories received"
+    for t, names, q, tfs, n_points in traj:
+        assert names == list(rx200.joint_names)
+        assert n_points == 1 and tfs == pytest.approx(0.15)
+        assert np.all(np.asarray(q) >= rx200.lower_np - 1e-9) and np.all(np.asarray(q) <= rx200.upper_np + 1e-9)
+    # the optional joint-group command carries the same positions
+    assert len(run["group"]) == len(traj)
+    assert np.allclose([g[1] for g in run["group"]], [tr[2] for tr in traj])
+
+
+def test_commands_track_the_stream(run, rx200):
+    """The commanded robot's EE follows the target FK (position and orientation)."""
+    import torch
+
+    from ocra_torch.rotations import matrix_to_quat_xyzw_np
+
+    sent = {round(s[1], 6): s for s in run["sent"]}
+    n_total = max(s[2] for s in run["sent"]) + 1
+    q_star = joint_motion(rx200, np.arange(n_total) / run["fps"])
+    P, Q = fk_skeleton(rx200, q_star)
+    err_m, err_deg = [], []
+    for t_recv, stamp, q in run["cmd"]:
+        s = sent[round(stamp, 6)]
+        if s[4] != "track":
+            continue
+        fk = rx200.fk(torch.tensor(q, dtype=torch.float64))
+        err_m.append(np.linalg.norm(fk.p_root_ee.numpy() - P[s[2], 2]))
+        q_ee = matrix_to_quat_xyzw_np(fk.R_root_ee.numpy())
+        err_deg.append(2 * np.degrees(np.arccos(min(1.0, abs(float(q_ee @ Q[s[2]]))))))
+    assert len(err_m) > 0.5 * 4.0 * run["fps"], f"only {len(err_m)} commands in the 4 s tracking phase"
+    print(f"\ntracking: EE error median {1e3 * np.median(err_m):.2f} mm, max {1e3 * np.max(err_m):.2f} mm; "
+          f"orientation error median {np.median(err_deg):.1f} deg, max {np.max(err_deg):.1f} deg")
+    assert np.median(err_m) < 0.005 and np.max(err_m) < 0.03
+    # warm SLSQP with the reference's settings (maxiter 10, ftol 1e-4) leaves a few degrees
+    assert np.median(err_deg) < 15.0
+
+
+def test_watchdog_stops_output_and_resumes(run):
+    pause, resume = run["phases"]["pause"], run["phases"]["resume"]
+    during = [t for t, *_ in run["traj"] if _in(t, pause, WATCHDOG_S + 0.25)]
+    assert during == [], f"{len(during)} trajectories while the stream was stopped"
+    assert "watchdog" in run["log"] and "holding" in run["log"]
+    after = [t for t, *_ in run["traj"] if _in(t, resume)]
+    assert len(after) > 0.5 * (resume[1] - resume[0] - 3.0) * run["fps"], "output did not resume"
+    print(f"\nwatchdog: first command {after[0] - resume[0]:.2f} s after the stream came back (fresh multi-start)")
+    assert after[0] - resume[0] < 3.0
+
+
+def test_bad_messages_produce_no_command(run):
+    bad_window = run["phases"]["bad"]
+    bad_stamps = {round(s[1], 6) for s in run["sent"] if s[3] != "good"}
+    good_stamps = {round(s[1], 6) for s in run["sent"] if s[3] == "good"}
+    # every command was built from a good message
+    assert all(round(c[1], 6) in good_stamps and round(c[1], 6) not in bad_stamps for c in run["cmd"])
+    # nothing came out while only bad messages arrived (after the last good one's solve)
+    during = [t for t, *_ in run["traj"] if _in(t, bad_window, 0.2)]
+    assert during == []
+    # interleaved with good ones, the good ones still drive the robot
+    mixed = [c for c in run["cmd"] if _in(c[0], run["phases"]["mixed"], 0.0, 0.3)]
+    assert len(mixed) > 5
+    assert "dropped a skeleton message" in run["log"]
+
+
+def test_end_to_end_latency(run, capsys):
+    lat = np.array([t_recv - stamp for t_recv, stamp, _ in run["cmd"]])
+    solve = np.array([i[6] for i in run["info"] if i[0] == 1.0])
+    with capsys.disabled():
+        print(
+            f"\n[ocra_sim_node latency, skeleton published -> /ocra/commanded_joints received] "
+            f"median {1e3 * np.median(lat):.1f} ms, p95 {1e3 * np.percentile(lat, 95):.1f} ms, max {1e3 * lat.max():.1f} ms "
+            f"over {len(lat)} commands; solve median {1e3 * np.median(solve):.1f} ms; driver run {run['wall_s']:.0f} s"
+        )
+    assert np.median(lat) < 0.15
+
+
+if __name__ == "__main__" and "--driver" in sys.argv:
+    driver(sys.argv[sys.argv.index("--driver") + 1])
