@@ -45,7 +45,7 @@ class SequenceConfig:
     # 'retime': keep each frame's best pose and stretch the time between frames where the
     # robot needs longer than the human took (the output clock then runs slower than the clip's).
     timing: str = "source"
-    w_time: float = 0.05  # retime: loss units per second of added time, in the selection
+    w_time: float = 0.03  # retime: loss units per second of added time, in the selection
 
     def __post_init__(self) -> None:
         if not self.velocity_scale > 0:
