@@ -51,6 +51,8 @@ def cmd_robots(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    if args.offline:
+        return _bench_offline(args)
     from .bench import BenchConfig, run_bench
 
     cfg = BenchConfig(
@@ -61,6 +63,22 @@ def cmd_bench(args: argparse.Namespace) -> int:
         cold_frames=args.cold_frames,
     )
     run_bench(cfg, json_path=args.json)
+    return 0
+
+
+def _bench_offline(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from .offline.bench import bench_offline
+
+    motion = getattr(args, "motion", None) or getattr(args, "motion_dir", None)
+    clips = sorted(Path(motion).glob("*.bvh")) if motion else []
+    if motion and not clips:
+        raise FileNotFoundError(f"{motion}: no .bvh clips for --offline")
+    r = bench_offline(tuple(args.robots.split(",")), clips, args.device)
+    if args.json:
+        Path(args.json).write_text(json.dumps(r, indent=2))
     return 0
 
 
@@ -199,6 +217,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, default=300, help="frames of the warm-started stream (default 300)")
     p.add_argument("--cold-frames", type=int, default=100, help="random targets for the cold SLSQP run (default 100)")
     p.add_argument("--json", default=None, help="also write the numbers to this JSON file")
+    p.add_argument(
+        "--offline", action="store_true",
+        help="instead: frames/s of each `ocra retarget` mode beside the reference's per-frame SLSQP (parity extra)",
+    )
+    p.add_argument("--motion", default=None, metavar="DIR", help="with --offline: the BVH clips to use (default: the demo motion)")
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("parity", help="compare ocra-torch with the JAX/PyRoki reference (needs the 'parity' extra)")

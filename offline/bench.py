@@ -1,0 +1,114 @@
+"""Offline throughput: frames/s of each retargeting mode, beside the reference per-frame SLSQP.
+
+All numbers come from one run on one machine over the same frames: the ../shared/motion
+clips when given (else the built-in demo motion), normalised onto each robot. The reference
+(parity/: JAX + PyRoki + SciPy SLSQP, warm-started frame after frame, its own loss) is
+timed after its JIT compilation, like ours after a warm-up.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..human import HumanFrames
+from .inputs import load_clip
+from .retarget import RetargetConfig, prepare_targets, retarget_clip
+
+
+def _clips(paths: list[Path]) -> list[tuple[str, np.ndarray, HumanFrames]]:
+    if paths:
+        out = []
+        for p in paths:
+            c = load_clip(p)
+            out.append((Path(p).name, c.t_s, c.frames))
+        return out
+    from ..demo import motion_to_frames
+    from ..motion import demo_arm_motion
+
+    m = demo_arm_motion()
+    return [("demo motion", m.t_s, motion_to_frames(m))]
+
+
+def _reference_fps(model, robot_cfg, targets: HumanFrames, valid: np.ndarray) -> dict:
+    from ..parity.compare import reference_for
+
+    ref = reference_for(model, robot_cfg)
+    args = [a.detach().cpu().numpy() for a in (targets.p_shoulder_m, targets.p_elbow_m, targets.p_hand_m, targets.quat_hand_xyzw)]
+    idx = np.flatnonzero(valid)
+    q = model.home_q_np()
+    ref.solve(tuple(a[idx[0]] for a in args), q, warm=False)  # JIT compile, not timed
+    t0 = time.perf_counter()
+    for k, i in enumerate(idx):
+        r = ref.solve(tuple(a[i] for a in args), q, warm=k > 0)
+        if r.accepted:
+            q = r.q_rad
+    wall = time.perf_counter() - t0
+    return {"frames": int(len(idx)), "wall_s": wall, "frames_per_s": len(idx) / wall}
+
+
+def bench_offline(
+    robots: tuple[str, ...] = ("rx200", "panda"),
+    clip_paths: list[Path] | None = None,
+    device: str = "cpu",
+    reference: bool = True,
+    cfg: RetargetConfig = RetargetConfig(),
+    echo=print,
+    max_frames: int | None = None,
+) -> dict:
+    """frames/s and quality of every mode per robot; ``reference``: time parity/'s per-frame SLSQP too.
+    ``max_frames`` keeps only the first frames of each clip (quick runs)."""
+    from ..robots import load_robot
+
+    clips = [(n, t[:max_frames], f[:max_frames]) for n, t, f in _clips(list(clip_paths or []))]
+    results: dict = {"clips": [c[0] for c in clips], "frames": int(sum(len(c[1]) for c in clips)), "robots": {}}
+    modes = {
+        "per-frame": replace(cfg, mode="per-frame"),
+        "multistart": replace(cfg, mode="multistart"),
+        "sequence": replace(cfg, mode="sequence"),
+        "sequence (retime)": replace(cfg, mode="sequence", sequence=replace(cfg.sequence, timing="retime")),
+    }
+    for name in robots:
+        model, rcfg = load_robot(name, dtype=torch.float64, device=device)
+        row: dict = {}
+        # warm-up (allocations, first FK): not timed
+        retarget_clip(model, clips[0][1][:8], clips[0][2][:8], rcfg.loss, replace(modes["multistart"], chunk_frames=8))
+        for mode, mcfg in modes.items():
+            frames, wall, loss, viol = 0, 0.0, [], 0
+            for _, t_s, fr in clips:
+                r = retarget_clip(model, t_s, fr, rcfg.loss, mcfg)
+                frames += len(t_s)
+                wall += r.solve_time_s
+                loss.append(r.trajectory.loss[r.trajectory.valid])
+                viol += r.velocity_violations
+            row[mode] = {
+                "frames_per_s": frames / wall,
+                "loss_mean": float(np.concatenate(loss).mean()),
+                "velocity_violations": int(viol),
+            }
+        if reference:
+            tot_frames, tot_wall = 0, 0.0
+            for _, t_s, fr in clips:
+                tg, valid = prepare_targets(model.to(dtype=torch.float64, device="cpu"), fr, cfg)
+                r = _reference_fps(model.to(dtype=torch.float64, device="cpu"), rcfg, tg, valid)
+                tot_frames += r["frames"]
+                tot_wall += r["wall_s"]
+            row["reference per-frame SLSQP"] = {"frames_per_s": tot_frames / tot_wall}
+        results["robots"][name] = row
+        echo(format_offline(name, row))
+    return results
+
+
+def format_offline(robot: str, row: dict) -> str:
+    ref = row.get("reference per-frame SLSQP", {}).get("frames_per_s")
+    lines = [f"offline retargeting, {robot}:", f"  {'mode':28s} {'frames/s':>9s} {'x ref':>7s} {'loss mean':>10s} {'v.viol':>6s}"]
+    for mode, r in row.items():
+        x = f"{r['frames_per_s'] / ref:7.2f}" if ref else "      -"
+        loss = f"{r['loss_mean']:10.4g}" if "loss_mean" in r else f"{'(ref. loss)':>10s}"
+        viol = f"{r['velocity_violations']:6d}" if "velocity_violations" in r else f"{'-':>6s}"
+        lines.append(f"  {mode:28s} {r['frames_per_s']:9.1f} {x} {loss} {viol}")
+    return "\n".join(lines)

@@ -1,0 +1,20 @@
+"""`ocra bench --offline`: every mode and the reference's per-frame SLSQP, measured in one run."""
+
+import pytest
+
+from ocra_torch.offline.bench import bench_offline, format_offline
+
+pytest.importorskip("jax")
+
+
+def test_offline_bench_reports_every_mode_beside_the_reference():
+    lines = []
+    r = bench_offline(("rx200",), [], max_frames=40, echo=lines.append)
+    row = r["robots"]["rx200"]
+    assert set(row) == {"per-frame", "multistart", "sequence", "sequence (retime)", "reference per-frame SLSQP"}
+    for mode, v in row.items():
+        assert v["frames_per_s"] > 0
+    assert row["sequence"]["velocity_violations"] == 0 and row["sequence (retime)"]["velocity_violations"] == 0
+    text = lines[0]
+    assert "x ref" in text and "reference per-frame SLSQP" in text
+    assert text == format_offline("rx200", row)
