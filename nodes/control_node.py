@@ -73,6 +73,9 @@ class ControlNode(Node):
         self.clock = CommandClock(self.max_step_s())
         self._ever_fed = False
         log = self.get_logger()
+        # Pay a first solve's one-time costs now, before any subscription can deliver a frame.
+        warm_s = Retargeter(self.model, self.loss, self.rt_cfg).warm_up()
+        log.info(f"solver warmed up in {warm_s:.2f} s")
 
         self.create_subscription(PoseArray, s.skeleton_topic, self._on_skeleton, NEWEST_ONLY)
         self.create_subscription(Bool, s.gripper_topic, self._on_gripper, 10)

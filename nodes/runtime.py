@@ -11,7 +11,7 @@ def run(node_cls, args: list[str] | None = None, **node_kwargs) -> int:
     A configuration error (bad parameter, unknown robot) is printed as one line, exit code 2.
     """
     import rclpy
-    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     rclpy.init(args=sys.argv if args is None else args)
     node = None
@@ -21,7 +21,11 @@ def run(node_cls, args: list[str] | None = None, **node_kwargs) -> int:
         except (ValueError, FileNotFoundError, ImportError) as exc:
             print(f"{node_cls.__name__}: error: {exc}", file=sys.stderr)
             return 2
-        executor = MultiThreadedExecutor(num_threads=2)
+        # Callbacks only validate and store (the control nodes solve on a thread of their own),
+        # so one executor thread suffices; rclpy's MultiThreadedExecutor costs about 5x the CPU
+        # per callback (measured: 12 % vs 2.2 % of a core at 60 callbacks/s), which a solve
+        # sharing the GIL then loses.
+        executor = SingleThreadedExecutor()
         executor.add_node(node)
         try:
             executor.spin()

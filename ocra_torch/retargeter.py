@@ -20,7 +20,7 @@ import torch
 from .human import HumanFrames
 from .loss import LossConfig
 from .normalize import within_reach
-from .objective import ocra_loss
+from .objective import fk_targets, ocra_loss
 from .robot import RobotModel
 from .solvers.lbfgs import LbfgsConfig, lbfgs_multistart
 from .solvers.slsqp import SlsqpConfig, SlsqpSolver
@@ -97,6 +97,24 @@ class Retargeter:
         self._warm: np.ndarray | None = None
         self._last_cmd: np.ndarray | None = self._q_initial
         self._last_t: float | None = None
+
+    def warm_up(self, frames: int = 3) -> float:
+        """Solve a few frames of a target the robot reaches at its home pose (one multi-start,
+        then warm solves) and forget them. The one-time costs of a first solve (lazy imports
+        inside torch, allocator growth: 0.3 s to several seconds on a loaded machine) are then
+        paid here, not on the operator's first frame. The stream state is left as it was.
+        Returns the seconds it took."""
+        t0 = time.perf_counter()
+        q_home = torch.as_tensor(self._model64.home_q_np(), dtype=torch.float64)
+        target = fk_targets(self._model64, q_home)
+        saved = (self._warm, self._last_cmd, self._last_t)
+        self._warm, self._last_cmd, self._last_t = None, None, None
+        try:
+            for k in range(max(1, frames)):
+                self.solve(target, t_s=k * self.cfg.default_dt_s)
+        finally:
+            self._warm, self._last_cmd, self._last_t = saved
+        return time.perf_counter() - t0
 
     def _clip(self, q: np.ndarray) -> np.ndarray:
         return np.clip(q, self._model64.lower_np, self._model64.upper_np)

@@ -2,14 +2,14 @@
 
 control_msgs is not on PyPI, so FollowJointTrajectory and GripperCommand cannot be had here.
 ``ocra_node``'s action code is generic over the action type (``nodes.actions.ActionSpec``);
-the driver runs it with ``test_msgs/action/Fibonacci`` (the ``ros2-test`` extra) standing in
-for both actions: the goal builder records the real goal content (joint names, positions,
-duration, tolerance; gripper position and effort) and sends its index as ``order``, and the
-driver's action servers accept, reject or abort goals by plan and execute them for the goal's
-duration while publishing simulated joint states. What this cannot cover: the real
-control_msgs goal and result messages on the wire (their field filling is tested on stand-in
-objects below, ``fill_*_goal``).
-"""
+the test runs it, in a process of its own as on a robot, with ``test_msgs/action/Fibonacci``
+(the ``ros2-test`` extra) standing in for both actions: the goal builders record the real goal
+content (joint names, positions, duration, tolerance; gripper position and effort) and an arm
+goal carries its duration in milliseconds as ``order``. The driver's action servers accept,
+reject or abort goals by plan (by arrival index) and execute each for its duration while
+publishing simulated joint states. What this cannot cover: the real control_msgs goal and
+result messages on the wire (their field filling is tested on stand-in objects below,
+``fill_*_goal``)."""
 
 from __future__ import annotations
 
@@ -34,80 +34,104 @@ END_S = 16.5
 REJECT, ABORT = {1}, {3}  # arm goal indices the server rejects / aborts
 
 
-def driver(out_path: str) -> None:
-    import subprocess
-    import threading
-
-    import rclpy
-    from rclpy.action import ActionServer, GoalResponse
-    from rclpy.callback_groups import ReentrantCallbackGroup
-    from rclpy.executors import MultiThreadedExecutor
-    from rclpy.node import Node
-    from rclpy.parameter import Parameter
-    from sensor_msgs.msg import JointState
+def node_main(out_path: str, ros_args: list[str]) -> None:
+    """ocra_node in a process of its own, as on a robot, with Fibonacci standing in for both
+    actions. The goal builders record the real goal content; an arm goal carries its duration
+    in milliseconds as ``order``. The record is written when the node is stopped (SIGINT)."""
     from test_msgs.action import Fibonacci
 
     from ocra_torch.nodes.actions import ActionSpec
     from ocra_torch.nodes.ocra_node import OcraNode
+    from ocra_torch.nodes.runtime import run
+
+    rec = {"arm_built": [], "grip_built": []}
+    holder = {}
+
+    def build_arm(joint_names, q_rad, duration_s, tolerance_s):
+        rec["arm_built"].append([time.time(), list(joint_names), [float(v) for v in q_rad], duration_s, tolerance_s])
+        return Fibonacci.Goal(order=int(round(1000 * duration_s)))
+
+    def build_grip(position, max_effort):
+        rec["grip_built"].append([time.time(), position, max_effort])
+        return Fibonacci.Goal(order=len(rec["grip_built"]) - 1)
+
+    def make_node(**kwargs):
+        holder["node"] = OcraNode(ActionSpec(Fibonacci, build_arm), ActionSpec(Fibonacci, build_grip), **kwargs)
+        return holder["node"]
+
+    make_node.__name__ = "OcraNode"
+    try:
+        run(make_node, [sys.argv[0], *ros_args])
+    finally:
+        node = holder.get("node")
+        if node is not None:
+            rec.update(counts=node.counts, arm_client=vars_of(node.arm), joint_names=list(node.joint_names))
+        Path(out_path).write_text(json.dumps(rec))
+
+
+def driver(out_path: str) -> None:
+    """The robot side: action servers (accept, reject or abort by plan, each goal executed for
+    its duration), simulated joint states, and recorders; ocra_node and two fake_skeleton_pub
+    run as their own processes."""
+    import signal
+    import subprocess
+    import threading
+
+    import rclpy
+    from geometry_msgs.msg import PoseArray
+    from rclpy.action import ActionServer, GoalResponse
+    from rclpy.callback_groups import ReentrantCallbackGroup
+    from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Bool
+    from test_msgs.action import Fibonacci
+
     from ocra_torch.robots import load_robot
 
     model, _ = load_robot("rx200")
     names = list(model.joint_names)
-    rec = {"arm_built": [], "grip_built": [], "arm_server": [], "grip_server": [], "cmd": [], "skeleton": [], "replay": []}
-    t0 = time.time() + 1e6  # reset once everything is up
+    rec = {"arm_server": [], "grip_server": [], "cmd": [], "skeleton": [], "replay": []}
     lock = threading.Lock()
-
-    def build_arm(joint_names, q_rad, duration_s, tolerance_s):
-        with lock:
-            rec["arm_built"].append([time.time() - t0, list(joint_names), [float(v) for v in q_rad], duration_s, tolerance_s])
-            return Fibonacci.Goal(order=len(rec["arm_built"]) - 1)
-
-    def build_grip(position, max_effort):
-        with lock:
-            rec["grip_built"].append([time.time() - t0, position, max_effort])
-            return Fibonacci.Goal(order=len(rec["grip_built"]) - 1)
-
-    fake = subprocess.Popen(
-        [str(Path(sys.executable).parent / "fake_skeleton_pub"), "--ros-args",
-         "-p", "mode:=demo", "-p", "gripper_period_s:=2.0"],
+    node_json = Path(out_path).with_suffix(".node.json")
+    script = str(Path(sys.executable).parent / "fake_skeleton_pub")
+    node_proc = subprocess.Popen(
+        [sys.executable, __file__, "--node", str(node_json), "--ros-args",
+         "-p", f"min_goal_duration_s:={MIN_GOAL_S}", "-p", "round_up_goal_duration:=false",
+         "-p", "goal_max_velocity_rad_s:=2.0", "-p", "server_wait_s:=4.0"],
         stdout=sys.stdout, stderr=sys.stderr)
+    fake = subprocess.Popen([script, "--ros-args", "-p", "mode:=demo", "-p", "gripper_period_s:=2.0"],
+                            stdout=sys.stdout, stderr=sys.stderr)
     replay = subprocess.Popen(
-        [str(Path(sys.executable).parent / "fake_skeleton_pub"), "--ros-args", "-r", "__node:=replay_pub",
+        [script, "--ros-args", "-r", "__node:=replay_pub",
          "-p", "mode:=replay", "-p", f"file:={REPLAY_BVH}", "-p", "skeleton_topic:=/replay/skeletal_data",
          "-p", "gripper_topic:=/replay/gripper", "-p", "state_topic:=/replay/state"],
         stdout=sys.stdout, stderr=sys.stderr) if REPLAY_BVH.is_file() else None
     rclpy.init()
-    overrides = [
-        Parameter("min_goal_duration_s", value=MIN_GOAL_S),
-        Parameter("round_up_goal_duration", value=False),
-        Parameter("goal_max_velocity_rad_s", value=2.0),
-        Parameter("server_wait_s", value=4.0),
-    ]
-    ocra = OcraNode(ActionSpec(Fibonacci, build_arm), ActionSpec(Fibonacci, build_grip), parameter_overrides=overrides)
-    drv = Node("hw_test_driver")
-    group = ReentrantCallbackGroup()
-    q_robot = {"q": model.home_q_np() + 0.1, "goal": None}
+    drv = Node("hw_test_driver")  # recorders and joint states: one thread (rclpy's multi-threaded
+    srv = Node("hw_test_servers")  # executor costs ~5x per callback); the servers, whose execute
+    group = ReentrantCallbackGroup()  # callbacks block for a goal's duration, get a pool of their own
+    robot = {"q": model.home_q_np() + 0.1, "goal": None, "cmd": None}  # goal: (q_from, t_start, duration)
+    state = {"t0": None, "goals": 0, "active": 0, "max_active": 0}
 
     def arm_goal_cb(request):
-        i = request.order
         with lock:
-            rec["arm_server"].append([time.time() - t0, i, "reject" if i in REJECT else "accept"])
+            i = state["goals"]
+            state["goals"] += 1
+            rec["arm_server"].append([time.time(), i, "reject" if i in REJECT else "accept", request.order / 1000.0])
         return GoalResponse.REJECT if i in REJECT else GoalResponse.ACCEPT
 
-    active = {"n": 0, "max": 0}
-
     def arm_execute(handle):
-        i = handle.request.order
+        duration = handle.request.order / 1000.0
         with lock:
-            _, _, q_goal, duration, _ = rec["arm_built"][i]
-            active["n"] += 1
-            active["max"] = max(active["max"], active["n"])
-        q_from, t_start = q_robot["q"].copy(), time.time()
-        q_robot["goal"] = (q_from, np.asarray(q_goal), t_start, duration)
+            i = [r[1] for r in rec["arm_server"] if r[2] == "accept"][-1]
+            state["active"] += 1
+            state["max_active"] = max(state["max_active"], state["active"])
+            robot["goal"] = (robot["q"].copy(), time.time(), duration)
         time.sleep(duration)
         with lock:
-            active["n"] -= 1
-            rec["arm_server"].append([time.time() - t0, i, "done"])
+            state["active"] -= 1
+            rec["arm_server"].append([time.time(), i, "done", duration])
         if i in ABORT:
             handle.abort()
         else:
@@ -116,57 +140,69 @@ def driver(out_path: str) -> None:
 
     def grip_execute(handle):
         with lock:
-            rec["grip_server"].append([time.time() - t0, handle.request.order])
+            rec["grip_server"].append([time.time(), handle.request.order])
         handle.succeed()
         return Fibonacci.Result()
 
     servers = {}
 
     def start_servers():
-        servers["arm"] = ActionServer(drv, Fibonacci, "/joint_impedance_controller/follow_joint_trajectory",
+        servers["arm"] = ActionServer(srv, Fibonacci, "/joint_impedance_controller/follow_joint_trajectory",
                                       execute_callback=arm_execute, goal_callback=arm_goal_cb, callback_group=group)
-        servers["grip"] = ActionServer(drv, Fibonacci, "/gripper_controller/gripper_cmd",
+        servers["grip"] = ActionServer(srv, Fibonacci, "/gripper_controller/gripper_cmd",
                                        execute_callback=grip_execute, callback_group=group)
 
     pub_js = drv.create_publisher(JointState, "/joint_states", 10)
 
     def publish_joint_states():
-        if time.time() - t0 < JOINT_STATES_AT_S:
+        """The simulated arm moves linearly to the commanded joints over each goal's duration."""
+        if state["t0"] is None or time.time() - state["t0"] < JOINT_STATES_AT_S:
             return
-        g = q_robot["goal"]
-        if g is not None:
-            q_from, q_to, t_start, duration = g
-            a = min(1.0, (time.time() - t_start) / max(duration, 1e-6))
-            q_robot["q"] = q_from + a * (q_to - q_from)
-        msg = JointState(name=names, position=[float(v) for v in q_robot["q"]])
+        with lock:
+            g, cmd = robot["goal"], robot["cmd"]
+            if g is not None and cmd is not None and cmd[0] >= g[1] - 0.5:
+                q_from, t_start, duration = g
+                a = min(1.0, (time.time() - t_start) / max(duration, 1e-6))
+                robot["q"] = q_from + a * (np.asarray(cmd[1]) - q_from)
+            q = robot["q"]
+        msg = JointState(name=names, position=[float(v) for v in q])
         msg.header.stamp = drv.get_clock().now().to_msg()
         pub_js.publish(msg)
 
-    drv.create_timer(0.02, publish_joint_states, callback_group=group)
-    from geometry_msgs.msg import PoseArray
-    from std_msgs.msg import Bool
+    def on_cmd(m):
+        with lock:
+            rec["cmd"].append([time.time(), list(m.position)])
+            robot["cmd"] = (time.time(), list(m.position))
 
-    drv.create_subscription(JointState, "/ocra/commanded_joints", lambda m: rec["cmd"].append([time.time() - t0, list(m.position)]), 100)
+    def stamp(m):
+        return m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+
+    drv.create_timer(0.02, publish_joint_states)
+    drv.create_subscription(JointState, "/ocra/commanded_joints", on_cmd, 100)
     drv.create_subscription(PoseArray, "/human/skeletal_data",
-                            lambda m: rec["skeleton"].append([time.time() - t0, m.header.frame_id, len(m.poses),
-                                                              [[p.position.x, p.position.y, p.position.z] for p in m.poses]]), 100)
+                            lambda m: rec["skeleton"].append([time.time(), m.header.frame_id, len(m.poses),
+                                                              [[p.position.x, p.position.y, p.position.z] for p in m.poses],
+                                                              stamp(m)]), 100)
     drv.create_subscription(PoseArray, "/replay/skeletal_data",
-                            lambda m: rec["replay"].append([time.time() - t0, m.header.frame_id,
+                            lambda m: rec["replay"].append([time.time(), m.header.frame_id,
                                                             [[p.position.x, p.position.y, p.position.z] for p in m.poses]]), 100)
     grip_topic = []
-    drv.create_subscription(Bool, "/human/gripper_cmd", lambda m: grip_topic.append([time.time() - t0, bool(m.data)]), 100)
-    executor = MultiThreadedExecutor(num_threads=4)
-    executor.add_node(ocra)
-    executor.add_node(drv)
-    spin = threading.Thread(target=executor.spin, daemon=True)
-    spin.start()
+    drv.create_subscription(Bool, "/human/gripper_cmd", lambda m: grip_topic.append([time.time(), bool(m.data)]), 100)
+    executors = [SingleThreadedExecutor(), MultiThreadedExecutor(num_threads=3)]
+    executors[0].add_node(drv)
+    executors[1].add_node(srv)
+    spins = [threading.Thread(target=e.spin, daemon=True) for e in executors]
+    for t in spins:
+        t.start()
     try:
         t_wait = time.time()
-        while not rec["skeleton"] or (replay is not None and not rec["replay"]):
-            if time.time() - t_wait > 60:
-                raise RuntimeError("fake_skeleton_pub did not start publishing")
+        # everything is up: both streams arrive and ocra_node (warmed up) subscribes
+        while not rec["skeleton"] or (replay is not None and not rec["replay"]) or \
+                drv.count_subscribers("/human/skeletal_data") < 2:
+            if time.time() - t_wait > 90 or node_proc.poll() is not None:
+                raise RuntimeError("ocra_node or fake_skeleton_pub did not come up")
             time.sleep(0.05)
-        t0 = time.time()
+        state["t0"] = t0 = time.time()
         rec["skeleton"].clear()
         rec["replay"].clear()
         time.sleep(SERVER_AT_S)
@@ -181,12 +217,25 @@ def driver(out_path: str) -> None:
             if p is not None and p.poll() is None:
                 p.terminate()
                 p.wait(10)
-        ocra.shutdown()
-        executor.shutdown()
-        spin.join(5.0)
+        if node_proc.poll() is None:
+            node_proc.send_signal(signal.SIGINT)
+            try:
+                node_proc.wait(20)
+            except subprocess.TimeoutExpired:
+                node_proc.kill()
+        for e, t in zip(executors, spins):
+            e.shutdown()
+            t.join(5.0)
         rclpy.try_shutdown()
-    rec.update(max_active=active["max"], gripper_topic=grip_topic, counts=ocra.counts, arm_client=vars_of(ocra.arm),
-               joint_names=names, t_end=time.time() - t0)
+    node_rec = json.loads(node_json.read_text())
+    t0 = state["t0"]
+    for key in ("arm_built", "grip_built"):
+        rec[key] = [[r[0] - t0, *r[1:]] for r in node_rec[key]]
+    for key in ("arm_server", "grip_server", "cmd", "skeleton", "replay"):
+        rec[key] = [[r[0] - t0, *r[1:]] for r in rec[key]]
+    rec.update(max_active=state["max_active"], gripper_topic=[[t - t0, v] for t, v in grip_topic],
+               counts=node_rec["counts"], arm_client=node_rec["arm_client"], joint_names=names,
+               node_exit=node_proc.returncode, t_end=time.time() - t0)
     Path(out_path).write_text(json.dumps(rec))
 
 
@@ -217,6 +266,10 @@ def test_one_goal_at_a_time_with_the_timing_rule(run):
     for t, names, q, duration, tol in run["arm_built"]:
         assert names == run["joint_names"]
         assert duration >= MIN_GOAL_S and tol == 1.0
+    # every built goal reached the server, in order, carrying its duration
+    received = [r for r in run["arm_server"] if r[2] in ("accept", "reject")]
+    assert [r[1] for r in received] == list(range(len(run["arm_built"])))
+    assert np.allclose([r[3] for r in received], [b[3] for b in run["arm_built"]], atol=1e-3)
     # with wait_for_goal_result, consecutive goals are at least one goal duration apart
     starts = [b[0] for b in run["arm_built"]]
     accepted = [b for b in run["arm_built"] if run["arm_built"].index(b) not in REJECT]
@@ -258,7 +311,7 @@ def test_watchdog_stops_goals_when_the_stream_stops(run):
 def test_fake_skeleton_pub_streams(run):
     sk = run["skeleton"]
     assert len(sk) > 0
-    times = np.array([s[0] for s in sk])
+    times = np.array([s[4] for s in sk])  # the publisher's header stamps
     rate = (len(times) - 1) / (times[-1] - times[0])
     assert 25 < rate < 35, f"fake_skeleton_pub published at {rate:.1f} Hz, expected 30"
     assert all(s[1] == "mocap_world" and s[2] == 3 for s in sk)
@@ -327,3 +380,6 @@ def test_missing_control_msgs_is_a_clear_error():
 
 if __name__ == "__main__" and "--driver" in sys.argv:
     driver(sys.argv[sys.argv.index("--driver") + 1])
+elif __name__ == "__main__" and "--node" in sys.argv:
+    i = sys.argv.index("--node")
+    node_main(sys.argv[i + 1], sys.argv[i + 2:])

@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_nodes_harness import REPO, run_driver  # noqa: E402
 
 FPS = 30.0
-PHASES = (("warmup", 4.0), ("track", 4.0), ("pause", 1.5), ("resume", 4.0), ("bad", 1.2), ("mixed", 2.0))
+PHASES = (("warmup", 4.0), ("track", 4.0), ("pause", 1.5), ("resume", 4.0), ("bad", 1.2), ("mixed", 3.0))
 BAD_KINDS = ("nan", "two_poses", "wrong_frame", "zero_quat")
 WATCHDOG_S = 0.5
 
@@ -59,7 +59,7 @@ def driver(out_path: str) -> None:
 
     import rclpy
     from geometry_msgs.msg import Pose, PoseArray
-    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
@@ -99,7 +99,7 @@ def driver(out_path: str) -> None:
         Float64MultiArray, "/forward_position_controller/commands", lambda m: rec["group"].append([time.time(), list(m.data)]), 100)
     node.create_subscription(Float64MultiArray, "/ocra/solve_info", lambda m: rec["info"].append(list(m.data)), 100)
     pub = node.create_publisher(PoseArray, "/human/skeletal_data", 10)
-    executor = MultiThreadedExecutor(num_threads=2)
+    executor = SingleThreadedExecutor()
     executor.add_node(node)
     spin = threading.Thread(target=executor.spin, daemon=True)
     spin.start()
@@ -245,7 +245,12 @@ def test_bad_messages_produce_no_command(run):
     assert during == []
     # interleaved with good ones, the good ones still drive the robot
     mixed = [c for c in run["cmd"] if _in(c[0], run["phases"]["mixed"], 0.0, 0.3)]
-    assert len(mixed) > 5
+    assert mixed, "no command from the good messages interleaved with bad ones"
+    # Only bad ones for 1.2 s tripped the watchdog, so the first good one starts a fresh
+    # multi-start (its duration depends on the machine); after it, the good ones drive the robot.
+    good_after = [s for s in run["sent"] if s[4] == "mixed" and s[3] == "good" and s[0] > mixed[0][0]]
+    assert len(good_after) >= 5, "the mixed phase ended before the first command: the multi-start took > 2.5 s"
+    assert len(mixed) - 1 >= 0.5 * len(good_after), f"{len(mixed) - 1} commands from {len(good_after)} good messages"
     assert "dropped a skeleton message" in run["log"]
 
 

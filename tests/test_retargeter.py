@@ -137,3 +137,20 @@ def test_rejects_batched_frames(rx200, stream):
     _, targets = stream
     with pytest.raises(ValueError, match="one frame"):
         Retargeter(model, cfg.loss).solve(targets[:2])
+
+
+def test_warm_up_leaves_the_stream_state_untouched(rx200, stream):
+    """warm_up solves (multi-start, then warm) and forgets: the stream that follows gives
+    exactly what it gives without it, starting with a multi-start from the initial seed."""
+    model, cfg = rx200
+    _, targets = stream
+    seed = model.home_q_np() + 0.05
+    plain = _run(Retargeter(model, cfg.loss, q_initial_rad=seed), targets[:5], t0=10.0)
+    rt = Retargeter(model, cfg.loss, q_initial_rad=seed)
+    assert rt.warm_up() > 0.0
+    assert rt._warm is None and rt._last_t is None
+    np.testing.assert_array_equal(rt._last_cmd, np.clip(seed, model.lower_np, model.upper_np))
+    warmed = _run(rt, targets[:5], t0=10.0)
+    assert [r.mode for r in warmed] == ["multistart"] + ["warm"] * 4
+    for a, b in zip(plain, warmed):
+        np.testing.assert_allclose(a.q_rad, b.q_rad, atol=1e-9)
