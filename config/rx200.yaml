@@ -59,6 +59,7 @@
     pinch_open_above: 0.7  # pinch ratio above this: open
     pinch_vote_frames: 5  # majority vote over this many frames
     preview: false  # show the camera image with the skeleton (keys: c = recalibrate, q = quit)
+    wait_for_subscribers_s: 0.0  # before the first frame, wait up to this long for a subscriber on each output topic
     # fake_skeleton_pub
     mode: arc  # arc | demo | replay
     file: ""  # replay: the recorded file (BVH, rosbag2, CSV, NPZ, video)

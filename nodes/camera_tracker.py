@@ -69,9 +69,21 @@ class CameraTracker(Node):
         self._thread.start()
         self.get_logger().info(f"tracking the {s.side} arm from {self.source.name} for {self.model.name}")
 
+    def _wait_for_subscribers(self) -> None:
+        s = self.settings
+        pubs = (self.pub_skeleton, self.pub_gripper, self.pub_state)
+        t_end = time.monotonic() + s.wait_for_subscribers_s
+        while self._running and time.monotonic() < t_end and any(p.get_subscription_count() == 0 for p in pubs):
+            time.sleep(0.05)
+        missing = [p.topic_name for p in pubs if p.get_subscription_count() == 0]
+        if missing:
+            self.get_logger().warn(f"starting with no subscriber on {missing} after {s.wait_for_subscribers_s} s")
+
     def _loop(self) -> None:
         s, log = self.settings, self.get_logger()
         last_state = ""
+        if s.wait_for_subscribers_s > 0:
+            self._wait_for_subscribers()
         try:
             for frame in self.source:
                 if not self._running:

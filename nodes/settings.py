@@ -98,6 +98,9 @@ class TrackerSettings(RobotSettings, SkeletonSettings):
     pinch_open_above: float = param(0.7, "pinch ratio above this: open")
     pinch_vote_frames: int = param(5, "majority vote over this many frames")
     preview: bool = param(False, "show the camera image with the skeleton (keys: c = recalibrate, q = quit)")
+    wait_for_subscribers_s: float = param(
+        0.0, "before the first frame, wait up to this long for a subscriber on each output topic "
+        "(a recorded source processed faster than real time then loses no frame to discovery)")
 
 
 @dataclass(frozen=True)

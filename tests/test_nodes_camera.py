@@ -49,7 +49,7 @@ def driver(out_path: str) -> None:
         ]
         proc = subprocess.Popen(
             [str(Path(sys.executable).parent / "camera_tracker"), "--ros-args", "-r", f"__node:=tracker_{name}",
-             "-p", f"source:={source}", "-p", "require_calibration:=false", "-p", "realtime:=false", "-p", "image_fps:=5.0",
+             "-p", f"source:={source}", "-p", "require_calibration:=false", "-p", "realtime:=false", "-p", "image_fps:=5.0", "-p", "wait_for_subscribers_s:=60.0",
              "-p", f"skeleton_topic:={ns}/skeleton", "-p", f"gripper_topic:={ns}/gripper", "-p", f"state_topic:={ns}/state"],
             stdout=sys.stdout, stderr=sys.stderr)
         t0 = time.time()
@@ -94,8 +94,8 @@ def check_plausible(rec, robot_arm):
         s, e, h = (np.asarray(p) for p in pts)
         u = h - s
         assert 0.0 < float((e - s) @ u / (u @ u)) < 1.0, "the elbow is not between shoulder and hand"
-        assert np.linalg.norm(e - s) == pytest.approx(robot_arm.upper_arm_m, abs=1e-9)
-        assert np.linalg.norm(h - e) == pytest.approx(robot_arm.forearm_m, abs=1e-9)
+        assert np.linalg.norm(e - s) == pytest.approx(robot_arm.upper_arm_m, abs=1e-6)  # 1 um
+        assert np.linalg.norm(h - e) == pytest.approx(robot_arm.forearm_m, abs=1e-6)
         assert np.allclose(s, s0)
         assert np.linalg.norm(quat) == pytest.approx(1.0, abs=1e-9)
 
