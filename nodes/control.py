@@ -66,6 +66,11 @@ class Watchdog:
             return True
         return False
 
+    def expired(self, t_s: float) -> bool:
+        """Stale at ``t_s`` by the clock, whether or not ``check`` has run since (the solver
+        thread asks this, so a late timer callback cannot let a command through)."""
+        return self.stale or self._last is None or t_s - self._last > self.timeout_s
+
     def since_last_s(self, t_s: float) -> float:
         return math.inf if self._last is None else t_s - self._last
 

@@ -111,7 +111,7 @@ class ControlNode(Node):
                 self.on_gripper_change(self.gripper_open)  # a change made while holding goes out now
         self._ever_fed = True
         stamp_s = stamp_to_s(msg.header.stamp)
-        self.slot.put((frames, stamp_s if stamp_s > 0 else time.time()))
+        self.slot.put((frames, stamp_s if stamp_s > 0 else time.time(), now))
 
     def _on_watchdog_timer(self) -> None:
         if self.watchdog.check(time.monotonic()):
@@ -169,8 +169,8 @@ class ControlNode(Node):
             self._retargeter = Retargeter(self.model, self.loss, self.rt_cfg, q_initial_rad=seed)
         return self._retargeter
 
-    def _solve_and_send(self, frames, stamp_s: float) -> None:
-        if self.watchdog.stale:
+    def _solve_and_send(self, frames, stamp_s: float, t_recv: float) -> None:
+        if self.watchdog.expired(time.monotonic()):
             return
         rt = self.retargeter()
         if rt is None:
@@ -182,8 +182,9 @@ class ControlNode(Node):
             self.get_logger().warn(f"no command: {result.reason}", throttle_duration_sec=2.0)
             return
         self.counts["solved"] += 1
-        if self.watchdog.stale:
-            return
+        now = time.monotonic()
+        if self.watchdog.expired(now) or now - t_recv > self.settings.watchdog_s:
+            return  # the stream went stale, or this skeleton aged past the watchdog, during the solve
         if self.send_command(result.q_rad, result):
             self.counts["sent"] += 1
             self.q_last_cmd = result.q_rad

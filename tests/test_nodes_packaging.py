@@ -230,6 +230,9 @@ def test_watchdog_latest_slot_and_command_clock():
     assert w.feed(10.0) is True and not w.stale  # started
     assert not w.check(10.4) and w.check(10.6) and w.stale and not w.check(11.0)
     assert w.feed(11.0) is True and w.feed(11.1) is False
+    # expired() reads the clock: stale past the timeout even before check() has run
+    assert not w.expired(11.5) and w.expired(11.7) and not w.stale
+    assert Watchdog(0.5).expired(0.0)  # nothing received yet
     slot = LatestSlot()
     for k in range(3):
         slot.put(k)

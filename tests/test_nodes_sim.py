@@ -148,6 +148,7 @@ def driver(out_path: str) -> None:
                 pub.publish(msg)
                 rec["sent"].append([t_pub, msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec, k, kind, phase])
                 k += 1
+            time.sleep(max(0.0, t_start + dur - time.time()))  # the next phase starts when this window ends
         time.sleep(0.6)
         rec["phases"] = phases
     finally:
