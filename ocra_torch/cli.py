@@ -53,16 +53,34 @@ def cmd_robots(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     if args.offline:
         return _bench_offline(args)
-    from .bench import BenchConfig, run_bench
+    if args.quality:
+        return _bench_quality(args)
+    from .bench import SUITE, BenchConfig, run_bench
 
+    if args.sections:
+        sections = tuple(args.sections.split(","))
+    else:
+        sections = SUITE if args.compare_reference else BenchConfig.sections
     cfg = BenchConfig(
         robots=tuple(args.robots.split(",")),
         device=args.device,
         batch_sizes=tuple(int(b) for b in args.batch_sizes.split(",")),
         stream_frames=args.frames,
         cold_frames=args.cold_frames,
+        sections=sections,
+        compare_reference=args.compare_reference,
+        live_repeats=args.repeats,
+        offline_frames=args.offline_frames,
+        offline_chunk=args.offline_chunk,
+        quality_random=args.quality_random,
+        quality_clip_frames=args.quality_clip_frames,
+        best_of=args.best_of,
+        motion_dir=args.motion_dir,
+        backend=args.backend,
+        compile_floor=args.compile,
+        fk_batch_sizes=tuple(int(b) for b in args.batch_sizes.split(",")),
     )
-    run_bench(cfg, json_path=args.json)
+    run_bench(cfg, json_path=args.json, markdown_path=args.markdown)
     return 0
 
 
@@ -79,6 +97,32 @@ def _bench_offline(args: argparse.Namespace) -> int:
     r = bench_offline(tuple(args.robots.split(",")), clips, args.device)
     if args.json:
         Path(args.json).write_text(json.dumps(r, indent=2))
+    return 0
+
+
+def _bench_quality(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from .quality import QualityConfig, format_markdown, run_quality
+
+    cfg = QualityConfig(
+        robots=tuple(args.robots.split(",")),
+        stream_frames=args.frames,
+        clips=not args.no_clips,
+        motion_dir=args.motion_dir,
+        clip_frames=args.quality_clip_frames,
+        best_of=args.best_of,
+        backend=args.backend,
+    )
+    results = run_quality(cfg)
+    md = format_markdown(results)
+    print(md.split("### Targets", 1)[-1].strip() if "### Targets" in md else "")
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=2))
+    md_path = args.markdown or (str(Path(args.json).with_suffix(".md")) if args.json else None)
+    if md_path:
+        Path(md_path).write_text(md)
     return 0
 
 
@@ -218,10 +262,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cold-frames", type=int, default=100, help="random targets for the cold SLSQP run (default 100)")
     p.add_argument("--json", default=None, help="also write the numbers to this JSON file")
     p.add_argument(
+        "--compare-reference", action="store_true",
+        help="run the performance suite (live, offline, floor, quality) against the JAX/PyRoki reference (parity extra)",
+    )
+    p.add_argument("--sections", default=None, help="comma-separated sections (stream,batch,fk_grad,cold_slsqp,live,offline,floor,quality)")
+    p.add_argument("--markdown", default=None, help="write the suite's markdown table here (default: beside --json)")
+    p.add_argument("--repeats", type=int, default=3, help="live section: passes over the stream (default 3)")
+    p.add_argument("--offline-frames", type=int, default=10000, help="offline section: sequence length (default 10000)")
+    p.add_argument("--offline-chunk", type=int, default=2048, help="offline section: frames per batched solve (default 2048)")
+    p.add_argument("--quality-random", type=int, default=400, help="quality section: random reachable targets (default 400)")
+    p.add_argument("--quality-clip-frames", type=int, default=None, help="quality section: frames per motion clip (default all)")
+    p.add_argument("--best-of", type=int, default=256, help="quality section: starts of the best-known solve (default 256)")
+    p.add_argument("--motion-dir", "--motion", dest="motion_dir", default=None, metavar="DIR",
+                   help="BVH clips: quality sections (default ../shared/motion); --offline (default the demo motion)")
+    p.add_argument("--backend", default="auto", choices=("auto", "torch", "compile", "native"), help="multi-start backend (default auto)")
+    p.add_argument("--compile", action="store_true", help="floor section: also time torch.compile of the fused evaluation (slow to compile)")
+    p.add_argument(
         "--offline", action="store_true",
         help="instead: frames/s of each `ocra retarget` mode beside the reference's per-frame SLSQP (parity extra)",
     )
-    p.add_argument("--motion", default=None, metavar="DIR", help="with --offline: the BVH clips to use (default: the demo motion)")
+    p.add_argument(
+        "--quality", action="store_true",
+        help="instead: retargeting quality (errors, local minima, velocity jumps, solve time) of each loss and solver",
+    )
+    p.add_argument("--no-clips", action="store_true", help="with --quality: only the reachable streams, not the motion clips")
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("parity", help="compare ocra-torch with the JAX/PyRoki reference (needs the 'parity' extra)")

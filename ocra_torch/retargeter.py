@@ -26,11 +26,16 @@ from .solvers.lbfgs import LbfgsConfig, lbfgs_multistart
 from .solvers.slsqp import SlsqpConfig, SlsqpSolver
 
 WARM_SOLVERS = ("slsqp", "lbfgs")
+WARM_STARTS = ("predict", "previous")
 
 
 @dataclass(frozen=True)
 class RetargeterConfig:
     warm_solver: str = "slsqp"  # solver for warm-started frames: 'slsqp' (reference) or 'lbfgs'
+    # 'predict': start from the previous solution moved on at its last velocity (constant-velocity
+    # prediction, clipped into the limits), which on a smooth stream halves the SLSQP evaluations;
+    # 'previous': the previous solution itself (the reference)
+    warm_start: str = "predict"
     multistart: LbfgsConfig = LbfgsConfig()  # first solve / after a lost stream
     warm_lbfgs: LbfgsConfig = LbfgsConfig(num_starts=1, max_iter=30, restart_every=0)
     slsqp: SlsqpConfig = SlsqpConfig()
@@ -44,6 +49,8 @@ class RetargeterConfig:
     def __post_init__(self) -> None:
         if self.warm_solver not in WARM_SOLVERS:
             raise ValueError(f"warm_solver must be one of {WARM_SOLVERS}, got {self.warm_solver!r}")
+        if self.warm_start not in WARM_STARTS:
+            raise ValueError(f"warm_start must be one of {WARM_STARTS}, got {self.warm_start!r}")
         if not self.reach_margin > 0:
             raise ValueError(f"reach_margin must be > 0, got {self.reach_margin}")
         if self.max_speed_scale is not None and not self.max_speed_scale > 0:
@@ -66,6 +73,16 @@ class RetargetResult:
     mode: str = ""  # 'multistart' or 'warm'
     rate_limited: bool = False
     extra: dict = field(default_factory=dict)
+
+
+def predict_start(q_last: np.ndarray, q_before: np.ndarray, dt_now: float | None, dt_before: float | None,
+                  lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """Constant-velocity prediction of the next solution: ``q_last`` moved on by its last step,
+    scaled by ``dt_now / dt_before`` (1 when either is unknown; at most 2), within the limits."""
+    scale = 1.0
+    if dt_now is not None and dt_before is not None:
+        scale = dt_now / dt_before if dt_before > 0 else 0.0
+    return np.clip(q_last + min(max(scale, 0.0), 2.0) * (q_last - q_before), lower, upper)
 
 
 class Retargeter:
@@ -95,6 +112,7 @@ class Retargeter:
     def reset(self) -> None:
         """Forget the stream: the next solve is multi-start (seeded with the last command)."""
         self._warm: np.ndarray | None = None
+        self._warm_prev: tuple[np.ndarray, float | None] | None = None  # the solution before, and its time
         self._last_cmd: np.ndarray | None = self._q_initial
         self._last_t: float | None = None
 
@@ -107,14 +125,25 @@ class Retargeter:
         t0 = time.perf_counter()
         q_home = torch.as_tensor(self._model64.home_q_np(), dtype=torch.float64)
         target = fk_targets(self._model64, q_home)
-        saved = (self._warm, self._last_cmd, self._last_t)
-        self._warm, self._last_cmd, self._last_t = None, None, None
+        saved = (self._warm, self._last_cmd, self._last_t, self._warm_prev)
+        self._warm, self._last_cmd, self._last_t, self._warm_prev = None, None, None, None
         try:
             for k in range(max(1, frames)):
                 self.solve(target, t_s=k * self.cfg.default_dt_s)
         finally:
-            self._warm, self._last_cmd, self._last_t = saved
+            self._warm, self._last_cmd, self._last_t, self._warm_prev = saved
         return time.perf_counter() - t0
+
+    def _warm_start(self, t_s: float | None) -> np.ndarray:
+        """Where the warm solve starts: the previous solution, or (``warm_start='predict'``) that
+        solution moved on by its last step, scaled by the ratio of the frame intervals."""
+        if self.cfg.warm_start == "previous" or self._warm_prev is None:
+            return self._warm
+        q_before, t_before = self._warm_prev
+        dt_now = dt_before = None
+        if t_s is not None and self._last_t is not None and t_before is not None:
+            dt_now, dt_before = t_s - self._last_t, self._last_t - t_before
+        return predict_start(self._warm, q_before, dt_now, dt_before, self._model64.lower_np, self._model64.upper_np)
 
     def _clip(self, q: np.ndarray) -> np.ndarray:
         return np.clip(q, self._model64.lower_np, self._model64.upper_np)
@@ -151,12 +180,12 @@ class Retargeter:
                 seed = self._last_cmd if self._last_cmd is not None else self._model64.home_q_np()
                 q = self._lbfgs(target, self.cfg.multistart, seed)
             elif self._slsqp is not None:
-                r = self._slsqp.solve(target, self._warm, warm=True)
+                r = self._slsqp.solve(target, self._warm_start(t_s), warm=True)
                 if not r.accepted:
                     return self._fail(f"solver: SLSQP did not converge ({r.message})", t0, mode)
                 q = r.q_rad
             else:
-                q = self._lbfgs(target, self.cfg.warm_lbfgs, self._warm)
+                q = self._lbfgs(target, self.cfg.warm_lbfgs, self._warm_start(t_s))
         except Exception as exc:
             return self._fail(f"solver error: {type(exc).__name__}: {exc}", t0, mode)
         if not np.all(np.isfinite(q)):
@@ -176,6 +205,7 @@ class Retargeter:
         with torch.no_grad():
             terms = ocra_loss(self._model64, torch.from_numpy(cmd), target, self.loss_cfg)
             ee = float((self._model64.fk(torch.from_numpy(cmd)).p_root_chain[-1] - target.p_hand_m).norm())
+        self._warm_prev = None if mode == "multistart" else (self._warm, self._last_t)
         self._warm = q
         self._last_cmd = cmd
         if t_s is not None:

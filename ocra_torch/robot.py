@@ -1,8 +1,8 @@
 """A serial robot arm built from a URDF: optimisation joints, limits, chain points, batched FK.
 
-Forward kinematics runs through a pytorch-kinematics ``Chain`` whose frames we build from
-the exact float64 URDF values (``ocra_torch.urdf``), so float64 FK agrees with an exact
-computation to ~1e-15 m, and float32 is the nearest float32 of the same chain.
+Forward kinematics is the fused chain product of ``ocra_torch.kinematics``, built from the
+exact float64 URDF values (``ocra_torch.urdf``), so float64 FK agrees with an exact
+computation to ~1e-15 m, and float32 is the same chain in float32 arithmetic.
 Fixed joints whose links are not needed are folded into the next frame, so the FK
 walks only the frames that matter.
 """
@@ -15,9 +15,9 @@ from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
-import pytorch_kinematics as pk
 import torch
 
+from .kinematics import ChainSpec, TorchChain
 from .urdf import ACTUATED_TYPES, ArmPath, arm_path
 
 
@@ -129,7 +129,6 @@ class RobotModel:
             else:
                 A[r, col[j.name]] = 1.0
         self._A_np, self._b_np = A, b
-        self._identity_map = A.shape[0] == A.shape[1] and np.array_equal(A, np.eye(self.dof)) and not b.any()
 
         self.path_links = tuple(path.links)
         self.shoulder_link = shoulder_link or self._auto_shoulder()
@@ -173,36 +172,21 @@ class RobotModel:
         return frames
 
     def _build_tensors(self) -> None:
-        root = None
-        parent = None
-        for spec in self._frames:
-            joint = pk.Joint(
-                spec.joint_name or f"{spec.name}__fixed",
-                offset=pk.Transform3d(matrix=torch.tensor(spec.T_parent_frame, dtype=torch.float64), dtype=torch.float64),
-                joint_type=spec.joint_type,
-                axis=torch.tensor(spec.axis, dtype=torch.float64),
-                dtype=torch.float64,
+        if "_spec" not in self.__dict__:  # dtype-free constants, shared by .to() copies
+            self._spec = ChainSpec.from_frames(
+                [f.name for f in self._frames],
+                [f.joint_type for f in self._frames],
+                [f.T_parent_frame for f in self._frames],
+                [f.axis for f in self._frames],
+                self._A_np,
+                self._b_np,
             )
-            frame = pk.Frame(spec.name, link=pk.Link(spec.name), joint=joint)
-            if parent is None:
-                frame.joint = pk.Joint(dtype=torch.float64)
-                root = frame
-            else:
-                parent.add_child(frame)
-            parent = frame
-        chain = pk.Chain(root, dtype=torch.float64)
-        self._chain = chain.to(dtype=self.dtype, device=self.device)
-        pk_names = chain.get_joint_parameter_names()
-        actuated = [j.name for j in self.path.joints if j.type in ACTUATED_TYPES]
-        perm = [actuated.index(n) for n in pk_names]  # pk's order is the walk order; map by name
-        kw = dict(dtype=self.dtype, device=self.device)
-        self._A = torch.tensor(self._A_np[perm], **kw)
-        self._b = torch.tensor(self._b_np[perm], **kw)
-        self._identity_map = self._identity_map and perm == list(range(len(perm)))
-        idx = chain.frame_to_idx
-        self._chain_idx = torch.tensor([idx[n] for n in self.chain_links], device=self.device)
-        self._ee_idx = idx[self.ee_link]
+        self._kin = TorchChain(self._spec, self.dtype, self.device)
+        idx = {name: k for k, name in enumerate(self._spec.names)}
         self._frame_idx = idx
+        self._chain_frames = tuple(idx[n] for n in self.chain_links)
+        self._ee_idx = idx[self.ee_link]
+        kw = dict(dtype=self.dtype, device=self.device)
         self.lower = torch.tensor(self.lower_np, **kw)
         self.upper = torch.tensor(self.upper_np, **kw)
         self.velocity_limit = torch.tensor(self.velocity_np, **kw)
@@ -284,21 +268,31 @@ class RobotModel:
         )
 
     # ------------------------------------------------------------------ kinematics
-    def _transforms(self, q: torch.Tensor) -> torch.Tensor:
-        """(N, dof) -> (frames, N, 4, 4) root-frame transforms of every kept frame."""
-        th = q if self._identity_map else q @ self._A.T + self._b
-        return self._chain.forward_kinematics_tensor(th)
+    @property
+    def chain(self) -> TorchChain:
+        """The fused batched chain (``ocra_torch.kinematics``) in this model's dtype and device."""
+        return self._kin
+
+    @property
+    def chain_spec(self) -> ChainSpec:
+        """The chain's float64 constants (frame 0 the root; ``theta = A q + b``)."""
+        return self._spec
+
+    def frame_index(self, link: str) -> int:
+        """Index of a kept link in :attr:`chain_spec` (chain links, landmarks and the EE are kept)."""
+        if link not in self._frame_idx:
+            raise ValueError(f"link {link!r} is not kept by this model; kept: {list(self._frame_idx)}")
+        return self._frame_idx[link]
 
     def fk(self, q: torch.Tensor) -> FKResult:
         """Chain points and EE pose for ``q`` ``(*b, dof)`` rad/m."""
         batch = q.shape[:-1]
-        T = self._transforms(q.reshape(-1, self.dof))
-        p_chain = T[self._chain_idx, :, :3, 3].transpose(0, 1)
-        T_ee = T[self._ee_idx]
+        poses = self._kin.poses(q.reshape(-1, self.dof))
+        p_chain = poses.p_frames[:, list(self._chain_frames)]
         return FKResult(
             p_chain.reshape(*batch, len(self.chain_links), 3),
-            T_ee[:, :3, :3].reshape(*batch, 3, 3),
-            T_ee[:, :3, 3].reshape(*batch, 3),
+            poses.R_ee.reshape(*batch, 3, 3),
+            poses.p_frames[:, self._ee_idx].reshape(*batch, 3),
         )
 
     def link_positions(self, q: torch.Tensor, links: Sequence[str]) -> torch.Tensor:
@@ -307,9 +301,9 @@ class RobotModel:
         if missing:
             raise ValueError(f"links {missing} are not kept by this model; kept: {list(self._frame_idx)}")
         batch = q.shape[:-1]
-        T = self._transforms(q.reshape(-1, self.dof))
-        idx = torch.tensor([self._frame_idx[n] for n in links], device=self.device)
-        return T[idx, :, :3, 3].transpose(0, 1).reshape(*batch, len(links), 3)
+        poses = self._kin.poses(q.reshape(-1, self.dof))
+        idx = [self._frame_idx[n] for n in links]
+        return poses.p_frames[:, idx].reshape(*batch, len(links), 3)
 
     def random_q(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """``(n, dof)`` configurations uniform within the limits (continuous joints in [-pi, pi])."""

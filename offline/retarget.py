@@ -51,7 +51,9 @@ class RetargetConfig:
     mode: str = "sequence"
     chunk_frames: int = 1024  # frames solved at once (memory grows linearly with it)
     overlap_frames: int = 32  # sequence mode: look-ahead past each chunk's end
-    multistart: LbfgsConfig = LbfgsConfig(num_starts=8, max_iter=200)
+    # 300 iterations with restarts every 15: local-minimum frames on the motion clips 1.7-1.9 %
+    # with 200 / 20, under 1 % with these (ocra bench --quality, docs/benchmarks.md)
+    multistart: LbfgsConfig = LbfgsConfig(num_starts=8, max_iter=300, restart_every=15)
     sequence: SequenceConfig = SequenceConfig()
     slsqp: SlsqpConfig = SlsqpConfig()  # per-frame mode
     normalize: NormalizeConfig = NormalizeConfig()
@@ -189,6 +191,7 @@ def _solve_sequence(model, targets, valid, t_s, loss, cfg, progress) -> tuple[np
 def _solve_per_frame(model, targets, valid, t_s, loss, cfg, progress) -> np.ndarray:
     rcfg = RetargeterConfig(
         warm_solver="slsqp",
+        warm_start="previous",  # the reference's per-frame behaviour
         multistart=cfg.multistart,
         slsqp=cfg.slsqp,
         stale_after_s=math.inf,

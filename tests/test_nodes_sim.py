@@ -219,9 +219,9 @@ def test_commands_track_the_stream(run, rx200):
     assert len(err_m) > 0.5 * 4.0 * run["fps"], f"only {len(err_m)} commands in the 4 s tracking phase"
     print(f"\ntracking: EE error median {1e3 * np.median(err_m):.2f} mm, max {1e3 * np.max(err_m):.2f} mm; "
           f"orientation error median {np.median(err_deg):.1f} deg, max {np.max(err_deg):.1f} deg")
-    assert np.median(err_m) < 0.005 and np.max(err_m) < 0.03
-    # warm SLSQP with the reference's settings (maxiter 10, ftol 1e-4) leaves a few degrees
-    assert np.median(err_deg) < 15.0
+    # the exact loss, warm SLSQP with ftol 1e-6 from the predicted start (measured: 0.3 mm, 0.5 deg)
+    assert np.median(err_m) < 0.002 and np.max(err_m) < 0.03
+    assert np.median(err_deg) < 3.0
 
 
 def test_watchdog_stops_output_and_resumes(run):

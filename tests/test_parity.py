@@ -158,7 +158,7 @@ def _reference_loss(cfg: RobotConfig) -> tuple[LossConfig, ReferenceSettings]:
     return (
         LossConfig(kind="reference", alpha=a, beta=b, gamma=g, softmin_k_per_m=K_PER_M),
         ReferenceSettings(
-            alpha=a, beta=b, gamma=g, k_per_m=K_PER_M, maxiter_cold=s.maxiter_cold, maxiter_warm=s.maxiter_warm, ftol=s.ftol
+            alpha=a, beta=b, gamma=g, k_per_m=K_PER_M, maxiter_cold=s.maxiter_cold, maxiter_warm=s.maxiter_warm, ftol=s.ftol_for("reference")
         ),
     )
 
@@ -305,7 +305,7 @@ def ours64():
 def test_settings_are_identical_on_both_sides():
     """The solver budgets and tolerances the parity runs rely on are the same numbers."""
     s, r = SlsqpConfig(), ReferenceSettings()
-    assert (s.maxiter_cold, s.maxiter_warm, s.ftol) == (r.maxiter_cold, r.maxiter_warm, r.ftol) == (50, 10, 1e-4)
+    assert (s.maxiter_cold, s.maxiter_warm, s.ftol_for("reference")) == (r.maxiter_cold, r.maxiter_warm, r.ftol) == (50, 10, 1e-4)
     assert s.keep_feasible and s.accept_iteration_limit and s.nonfinite_loss == 1e6
 
 

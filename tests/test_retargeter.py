@@ -154,3 +154,25 @@ def test_warm_up_leaves_the_stream_state_untouched(rx200, stream):
     assert [r.mode for r in warmed] == ["multistart"] + ["warm"] * 4
     for a, b in zip(plain, warmed):
         np.testing.assert_allclose(a.q_rad, b.q_rad, atol=1e-9)
+
+
+def test_predicted_warm_start_moves_on_at_the_last_velocity(rx200, stream):
+    """warm_start='predict' starts SLSQP at q1 + (q1 - q0) * dt_now / dt_before (clipped into the
+    limits); 'previous' at q1. Both track the reachable stream."""
+    model, cfg = rx200
+    q_true, targets = stream
+    for mode in ("predict", "previous"):
+        rt = Retargeter(model, cfg.loss, RetargeterConfig(warm_start=mode, max_speed_scale=None))
+        starts, solve = [], rt._slsqp.solve
+        rt._slsqp.solve = lambda target, q0, warm=True: (starts.append(np.array(q0)), solve(target, q0, warm=warm))[1]
+        times = [0.0, 1 / 30, 2 / 30, 4 / 30, 5 / 30]  # a frame skipped before the fourth
+        res = [rt.solve(targets[k], t) for k, t in enumerate(times)]
+        assert all(r.ok for r in res)
+        sol = [r.q_solution_rad for r in res]
+        assert len(starts) == 4  # frames 1-4 are warm
+        np.testing.assert_allclose(starts[0], sol[0])  # one solution only: no velocity yet
+        for i, (k, ratio) in enumerate([(2, 1.0), (3, 2.0), (4, 0.5)], start=1):
+            want = sol[k - 1] + ratio * (sol[k - 1] - sol[k - 2]) if mode == "predict" else sol[k - 1]
+            np.testing.assert_allclose(starts[i], np.clip(want, model.lower_np, model.upper_np), atol=1e-12)
+        ee = [r.ee_error_m for r in _run(Retargeter(model, cfg.loss, RetargeterConfig(warm_start=mode, max_speed_scale=None)), targets)]
+        assert np.median(ee) < 2e-3, (mode, np.median(ee))

@@ -17,19 +17,32 @@ updates are masked tensor operations, so the iteration loop has no host synchron
 (on the CPU an early-exit check runs every ``check_every`` iterations, where it is free).
 A trial step that fails the Armijo condition (or gives a non-finite loss) is rejected
 and the step shrinks; one evaluation (loss + gradient) per iteration.
+
+Backends (``LbfgsConfig.backend``, docs/solvers.md): the native C kernels (default for float64
+on the CPU), the eager tensor loop (``lbfgs_step``, any device), or the tensor loop through
+``torch.compile`` (``lbfgs_soa``). ``sweep_refine`` propagates solutions along a sequence.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
+import numpy as np
 import torch
 
+from .. import native
+from ..compiled import compile_available, compiled_step
+from ..fused import flat_targets
 from ..human import HumanFrames
 from ..loss import LossConfig, LossTerms
 from ..objective import ocra_loss
 from ..robot import RobotModel
+from .lbfgs_soa import SoaEngine
+from .lbfgs_step import EagerEngine, LbfgsStep, Reparam
+
+
+BACKENDS = ("auto", "torch", "compile", "native")
 
 
 @dataclass(frozen=True)
@@ -48,8 +61,15 @@ class LbfgsConfig:
     restart_every: int = 20  # re-seed stalled starts worse than their frame's best; 0 disables it
     restart_progress: float = 1e-2  # "stalled": relative loss decrease over the period below this
     seed: int = 0  # seeds the random starts: same seed, same result
+    # "auto": the native C kernels (ocra_torch.native) for float64 on the CPU with sine bounds,
+    # else "torch"; "torch": eager tensor iteration (any device and dtype); "compile": the
+    # tensor iteration through torch.compile (minutes to compile, once per robot and loss);
+    # "native": the C kernels (float64 CPU, sine bounds).
+    backend: str = "auto"
 
     def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
         if self.num_starts < 1 or self.max_iter < 1 or self.history < 1:
             raise ValueError("num_starts, max_iter and history must be >= 1")
         if not 0 < self.backtrack < 1:
@@ -66,21 +86,7 @@ class MultiStartResult:
     iterations: int
 
 
-class _Reparam:
-    """q = c + r sin(z) on bounded joints, q = z on continuous ones (or q = z everywhere)."""
-
-    def __init__(self, model: RobotModel, sine: bool = True) -> None:
-        b = model.bounded if sine else torch.zeros_like(model.bounded)
-        self.bounded = b
-        self.c = torch.where(b, (model.lower + model.upper) / 2, torch.zeros_like(model.lower))
-        self.r = torch.where(b, (model.upper - model.lower) / 2, torch.ones_like(model.lower))
-
-    def q(self, z: torch.Tensor) -> torch.Tensor:
-        return torch.where(self.bounded, self.c + self.r * torch.sin(z), z)
-
-    def z(self, q: torch.Tensor) -> torch.Tensor:
-        u = ((q - self.c) / torch.where(self.r > 0, self.r, torch.ones_like(self.r))).clamp(-1.0, 1.0)
-        return torch.where(self.bounded, torch.asin(u), q)
+_Reparam = Reparam  # the name this module used before lbfgs_step existed
 
 
 def make_starts(
@@ -117,6 +123,21 @@ def make_starts(
     return torch.cat(parts, dim=1)
 
 
+def resolve_backend(cfg: LbfgsConfig, model: RobotModel) -> str:
+    """The backend ``cfg.backend`` means for ``model`` ("auto" resolved; "native" checked)."""
+    native_ok = model.device.type == "cpu" and model.dtype == torch.float64 and cfg.bounds == "sine"
+    if cfg.backend == "auto":
+        return "native" if native_ok and native.available() else "torch"
+    if cfg.backend == "native":
+        if not native_ok:
+            raise ValueError("backend='native' needs a float64 CPU model and bounds='sine'")
+        if not native.available():
+            raise ValueError(f"backend='native': the native kernels are unavailable ({native.error()})")
+    if cfg.backend == "compile" and not compile_available():
+        return "torch"
+    return cfg.backend
+
+
 def lbfgs_multistart(
     model: RobotModel,
     target: HumanFrames,
@@ -137,124 +158,50 @@ def lbfgs_multistart(
     q0 = make_starts(model, B, cfg.num_starts, warm, seeds, gen)
     K = q0.shape[1]
     tgt = target.unsqueeze(1)  # (B, 1) broadcasts over starts
-    project = cfg.bounds == "project"
-    rp = _Reparam(model, sine=not project)
-    lo = torch.where(model.bounded, model.lower, torch.full_like(model.lower, -math.inf))
-    hi = torch.where(model.bounded, model.upper, torch.full_like(model.upper, math.inf))
+    N = B * K
     n = model.dof
-
-    def evaluate(z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        with torch.enable_grad():
-            z = z.detach().requires_grad_(True)
-            f = ocra_loss(model, rp.q(z).view(B, K, n), tgt, loss).total.reshape(-1)
-            (g,) = torch.autograd.grad(f.sum(), z)
-        return f.detach(), g
-
-    def initial_gamma(f: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
-        # Before any curvature pair: the step 2 f / |g|^2 along -g (exact for a quadratic
-        # whose minimum is 0, which an exact match is), at most ``initial_step`` long.
-        gg = (g * g).sum(-1).clamp(min=1e-300)
-        return torch.minimum(2 * f.clamp(min=0) / gg, cfg.initial_step / gg.sqrt())
-
-    z = rp.z(q0).reshape(B * K, n)
-    f, g = evaluate(z)
-    N = z.shape[0]
-    M = cfg.history
-    S = torch.zeros(M, N, n, dtype=z.dtype, device=z.device)
-    Y = torch.zeros_like(S)
-    rho = torch.zeros(M, N, dtype=z.dtype, device=z.device)
-    gamma = initial_gamma(f, g)
-    alpha = torch.ones(N, dtype=z.dtype, device=z.device)
-    active = torch.isfinite(f)
-    f_mark = f.clone()
-    # Random restarts are drawn before the loop: no host-to-device copy inside it.
+    tg = flat_targets(tgt, torch.Size([B, K]), N)
+    project = cfg.bounds == "project"
+    rp = Reparam(model, sine=not project)
+    backend = resolve_backend(cfg, model)
     every = cfg.restart_every
     restart_at = [k for k in range(every, cfg.max_iter - every + 1, every)] if every and K > 1 else []
+    if backend == "native":
+        return _native_multistart(model, target, loss, cfg, q0, rp, gen, restart_at, return_all)
+    if backend == "compile" and not project:
+        engine = SoaEngine(model, loss, cfg, tg)
+    elif backend == "compile":
+        key = ("lbfgs", loss, project, cfg.history, cfg.c1, cfg.backtrack, cfg.ftol_rel, cfg.ftol_abs, cfg.gtol, cfg.initial_step)
+        step = LbfgsStep(model, loss, cfg, project)
+        engine = EagerEngine(model, loss, cfg, tg, run=compiled_step(model.chain, key, lambda: step))
+    else:
+        engine = EagerEngine(model, loss, cfg, tg)
+
+    st = engine.start(rp.z(q0).reshape(N, n))
+    f_mark = engine.f(st).clone()
+    # Random restarts are drawn before the loop: no host-to-device copy inside it.
     z_restarts = rp.z(model.random_q(N * len(restart_at), gen)).view(len(restart_at), N, n) if restart_at else None
     used = 0  # restarts done
-    ptr = 0
-    check = cfg.check_every > 0 and z.device.type == "cpu"
+    check = cfg.check_every > 0 and model.device.type == "cpu"
     it = 0
     for it in range(1, cfg.max_iter + 1):
-        if project:
-            # Variables on a bound whose gradient points outward are held (active set).
-            held = ((z <= lo) & (g > 0)) | ((z >= hi) & (g < 0))
-            gf = torch.where(held, 0.0, g)
-        else:
-            gf = g
-        # Two-loop recursion, newest pair first; empty slots have rho = 0 and do nothing.
-        qv = gf.clone()
-        a = []
-        for k in range(M):
-            i = (ptr - 1 - k) % M
-            ai = rho[i] * (S[i] * qv).sum(-1)
-            qv = qv - ai[:, None] * Y[i]
-            a.append(ai)
-        r = gamma[:, None] * qv
-        for k in reversed(range(M)):
-            i = (ptr - 1 - k) % M
-            bi = rho[i] * (Y[i] * r).sum(-1)
-            r = r + S[i] * (a[k] - bi)[:, None]
-        d = -r
-        if project:
-            d = torch.where(held, 0.0, d)
-        gd = (gf * d).sum(-1)
-        not_descent = ~(gd < 0)
-        d = torch.where(not_descent[:, None], -gamma[:, None] * gf, d)
-
-        z_t = z + alpha[:, None] * d
-        if project:
-            z_t = torch.maximum(torch.minimum(z_t, hi), lo)
-        gd = (g * (z_t - z)).sum(-1) / alpha
-        f_t, g_t = evaluate(z_t)
-        accept = active & torch.isfinite(f_t) & torch.isfinite(g_t).all(-1) & (f_t <= f + cfg.c1 * alpha * gd)
-
-        s = z_t - z
-        y = g_t - g
-        sy = (s * y).sum(-1)
-        pair = accept & (sy > 1e-16 * (s * s).sum(-1).sqrt() * (y * y).sum(-1).sqrt())
-        S[ptr] = torch.where(pair[:, None], s, 0.0)
-        Y[ptr] = torch.where(pair[:, None], y, 0.0)
-        rho[ptr] = torch.where(pair, 1.0 / torch.where(pair, sy, torch.ones_like(sy)), 0.0)
-        ptr = (ptr + 1) % M
-        yy = (y * y).sum(-1)
-        gamma = torch.where(pair, sy / torch.where(pair, yy, torch.ones_like(yy)), gamma)
-
-        small_gain = accept & ((f - f_t) <= cfg.ftol_rel * f.abs() + cfg.ftol_abs)
-        z = torch.where(accept[:, None], z_t, z)
-        f = torch.where(accept, f_t, f)
-        g = torch.where(accept[:, None], g_t, g)
-        alpha = torch.where(accept, torch.ones_like(alpha), alpha * cfg.backtrack)
-        # A problem whose step has collapsed restarts from steepest descent without history;
-        # if even steepest descent cannot make progress, it is at a (numerical) minimum.
-        stuck = alpha < 1e-10
-        at_floor = stuck & ~(rho != 0).any(0)
-        rho = torch.where(stuck[None], 0.0, rho)
-        gamma = torch.where(stuck, initial_gamma(f, g), gamma)
-        alpha = torch.where(stuck, torch.ones_like(alpha), alpha)
-        active = active & ~small_gain & ~at_floor & ~(g.abs().amax(-1) < cfg.gtol) & ~(f <= cfg.ftol_abs)
+        st = engine.step(st)
         # On the CPU, once every start has stopped, the next restart comes at once.
-        idle = check and it % cfg.check_every == 0 and not bool(active.any())
+        idle = check and it % cfg.check_every == 0 and not bool(engine.active(st).any())
         if used < len(restart_at) and (it == restart_at[used] or idle):
             # Starts stuck in a worse basin than their frame's best get a fresh random start.
+            f = engine.f(st)
             fb = f.view(B, K).min(dim=1).values
             worse = (f.view(B, K) > fb[:, None] + 1e-12 + 1e-6 * fb.abs()[:, None]).reshape(-1)
             stalled = (f_mark - f) <= cfg.restart_progress * f_mark.abs()
             redo = (worse & stalled) | ~torch.isfinite(f)
-            z_new = z_restarts[used]
+            st = engine.restart(st, redo, z_restarts[used])
             used += 1
-            f_new, g_new = evaluate(z_new)
-            z = torch.where(redo[:, None], z_new, z)
-            f = torch.where(redo, f_new, f)
-            g = torch.where(redo[:, None], g_new, g)
-            rho = torch.where(redo[None], 0.0, rho)
-            gamma = torch.where(redo, initial_gamma(f, g), gamma)
-            alpha = torch.where(redo, torch.ones_like(alpha), alpha)
-            active = active | (redo & torch.isfinite(f))
-            f_mark = f.clone()
+            f_mark = engine.f(st).clone()
             idle = idle and not bool(redo.any())  # (idle is only ever True on the CPU)
         if idle:
             break
+    z = engine.z_rows(st)
 
     q_all = model.clamp(rp.q(z)).view(B, K, n)
     with torch.no_grad():
@@ -265,3 +212,69 @@ def lbfgs_multistart(
     q_best = q_all.gather(1, best[:, None, None].expand(B, 1, n)).squeeze(1)
     terms = LossTerms(*(pick(t) for t in terms_all))
     return MultiStartResult(q_best, terms, best, loss_all, q_all if return_all else None, it)
+
+
+def _native_multistart(model, target, loss, cfg, q0, rp, gen, restart_at, return_all) -> MultiStartResult:
+    """The same solve in the native C kernels (float64 CPU): the same starts and restart draws.
+
+    One difference in scheduling: the early restart taken once every start has stopped is
+    decided per frame (the torch loop decides it over the whole batch), so a frame's result
+    does not depend on the other frames solved with it.
+    """
+    B, K, n = q0.shape
+    obj = native.objective_for(model, loss)
+    z0 = rp.z(q0)
+    z_restarts = None
+    if restart_at:
+        z_restarts = rp.z(model.random_q(B * K * len(restart_at), gen)).view(len(restart_at), B, K, n)
+    fields = (target.p_shoulder_m, target.p_elbow_m, target.p_hand_m, target.quat_hand_xyzw)
+    tgt = torch.cat(fields, dim=-1).numpy()  # (B, 13)
+    z, _, it = obj.lbfgs(tgt, z0.numpy(), restart_at, None if z_restarts is None else z_restarts.numpy(), cfg)
+    q_all = model.clamp(rp.q(torch.from_numpy(z)))
+    f, _, t = obj.evaluate(q_all.reshape(B * K, n).numpy(), np.repeat(tgt, K, axis=0), terms=True)
+    f = torch.from_numpy(f).view(B, K)
+    t = torch.from_numpy(t).view(B, K, 3)
+    loss_all = torch.nan_to_num(f, nan=math.inf)
+    best = loss_all.argmin(dim=1)
+    rows = torch.arange(B)
+    terms = LossTerms(f[rows, best], t[rows, best, 0], t[rows, best, 1], t[rows, best, 2])
+    return MultiStartResult(q_all[rows, best], terms, best, loss_all, q_all if return_all else None, it)
+
+
+def sweep_refine(
+    model: RobotModel,
+    target: HumanFrames,
+    loss: LossConfig,
+    result: MultiStartResult,
+    cfg: LbfgsConfig,
+    max_passes: int = 4,
+    min_passes: int = 2,
+    settle_fraction: float = 0.02,
+) -> MultiStartResult:
+    """Offline refinement of a multi-start result over a *sequence* of frames (batch axis = time).
+
+    Sweeps through the sequence, alternately forward and backward: each frame is re-solved by
+    L-BFGS (``cfg.max_iter`` iterations, no restarts) from two starts, its own best solution and
+    its predecessor's in the sweep, and keeps the better of its old and new results, so a good
+    basin found in one frame spreads to its neighbours (the warm start a per-frame solver gets
+    for free). After ``min_passes`` sweeps it stops as soon as fewer than ``settle_fraction``
+    of the frames took their predecessor's basin in a sweep (at most ``max_passes``). Native backend only (float64
+    CPU); the sequence is cut into one piece per thread. Losses never increase. Returns the
+    refined result (``q_all`` and ``loss_all`` are those of the multi-start; ``iterations`` is
+    the number of sweeps).
+    """
+    if resolve_backend(replace(cfg, backend="native"), model) != "native":
+        raise ValueError("sweep_refine needs the native backend")
+    obj = native.objective_for(model, loss)
+    rp = Reparam(model)
+    target = target.to(dtype=model.dtype, device=model.device)
+    fields = (target.p_shoulder_m, target.p_elbow_m, target.p_hand_m, target.quat_hand_xyzw)
+    tgt = torch.cat(fields, dim=-1).numpy()
+    z = np.ascontiguousarray(rp.z(result.q_rad).numpy())
+    f = np.ascontiguousarray(result.terms.total.numpy(), dtype=np.float64).copy()
+    passes = obj.sweep(tgt, z, f, cfg, max_passes, min_passes, settle_fraction)
+    q = model.clamp(rp.q(torch.from_numpy(z)))
+    fv, _, t = obj.evaluate(q.numpy(), tgt, terms=True)
+    t = torch.from_numpy(t)
+    terms = LossTerms(torch.from_numpy(fv), t[:, 0], t[:, 1], t[:, 2])
+    return MultiStartResult(q, terms, result.best_start, result.loss_all, result.q_all, len(passes))

@@ -1,0 +1,142 @@
+"""Live benchmark: warm-started per-frame solves along a reachable stream, ours beside the reference.
+
+Each solver runs the whole stream ``repeats`` times, warm-starting every frame from its own
+previous solution (the first from ``q(0)``); the solvers take turns frame by frame, so load on
+the machine hits them alike. Latency is the wall time of the solve call (target in, joints
+out), pooled over frames and repeats.
+
+- ``reference_slsqp``: the JAX/PyRoki reference (parity/): SciPy SLSQP, its loss, maxiter 10
+  warm (50 on the first frame), ftol 1e-4.
+- ``slsqp_reference_loss``: our SLSQP with the same settings on the same (reference) loss: the
+  same convergence criterion, a cheaper loss + gradient per iteration.
+- ``slsqp_exact_loss``: the same on the product's default (exact) loss.
+- ``slsqp_exact_loss_default``: SLSQP with the product's settings on the exact loss (ftol 1e-6).
+- ``multistart_k16``: multi-start L-BFGS from 16 starts per frame (the warm start and 15
+  random in-limit starts, new ones each frame) on the exact loss, ``live_ms_iters``
+  iterations at most, no restarts (a fixed budget per frame).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+import torch
+
+from .bench_workloads import stream_targets
+from .human import HumanFrames
+from .loss import LossConfig
+from .objective import ee_error_m
+from .robot import RobotModel
+from .solvers.lbfgs import LbfgsConfig, lbfgs_multistart
+from .solvers.slsqp import REFERENCE_FTOL, SlsqpConfig, SlsqpSolver
+
+
+def latency_stats(seconds: list[float]) -> dict[str, float]:
+    a = np.asarray(seconds) * 1e3
+    return {"median_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)), "mean_ms": float(a.mean()), "max_ms": float(a.max())}
+
+
+class _Runner:
+    """One solver along the stream: ``step(k)`` solves frame k from the previous solution."""
+
+    def __init__(self, name: str, solve, q0: np.ndarray) -> None:
+        self.name, self._solve, self.q0 = name, solve, q0
+        self.reset()
+
+    def reset(self) -> None:
+        self.q = self.q0.copy()
+        self.first = True
+
+    def step(self, k: int) -> tuple[float, np.ndarray, float, int]:
+        t0 = time.perf_counter()
+        q, loss, nfev, ok = self._solve(k, self.q, not self.first)
+        dt = time.perf_counter() - t0
+        if ok:
+            self.q = q
+        self.first = False
+        return dt, self.q, loss, nfev
+
+
+def bench_live(model: RobotModel, loss: LossConfig, frames: int, repeats: int, ref=None, live_ms_iters: int = 60,
+               backend: str = "auto") -> dict:
+    """Per-frame latency and accuracy of each solver along the named stream of ``model``."""
+    m64 = model.to(torch.float64, "cpu")
+    q_true, tg = stream_targets(m64, frames)
+    q0 = q_true[0].numpy().copy()
+    runners = []
+    if ref is not None:
+        from .parity.compare import _args
+
+        args = [tuple(_args(tg[k])) for k in range(frames)]
+
+        def ref_solve(k, q, warm):
+            r = ref.solve(args[k], q, warm=warm)
+            return r.q_rad, r.loss, r.nfev, r.accepted
+
+        runners.append(_Runner("reference_slsqp", ref_solve, q0))
+    same = SlsqpConfig(ftol=REFERENCE_FTOL)  # the reference's settings on both losses
+    for name, kind, cfg in (("slsqp_reference_loss", "reference", same), ("slsqp_exact_loss", "exact", same),
+                            ("slsqp_exact_loss_default", "exact", SlsqpConfig())):
+        solver = SlsqpSolver(m64, replace(loss, kind=kind), cfg)
+
+        def our_solve(k, q, warm, solver=solver):
+            r = solver.solve(tg[k], q, warm=warm)
+            return r.q_rad, r.loss, r.nfev, r.accepted
+
+        runners.append(_Runner(name, our_solve, q0))
+    exact = replace(loss, kind="exact")
+    ms_cfg = LbfgsConfig(num_starts=16, max_iter=live_ms_iters, restart_every=0, check_every=5, backend=backend)
+    frames_t = [tg[k].unsqueeze(0) for k in range(frames)]
+
+    def ms_solve(k, q, warm):
+        r = lbfgs_multistart(m64, frames_t[k], exact, replace(ms_cfg, seed=k), warm=torch.from_numpy(q)[None])
+        return r.q_rad[0].numpy(), float(r.terms.total[0]), r.iterations, True
+
+    runners.append(_Runner("multistart_k16", ms_solve, q0))
+    ms_solve(0, q0, False)  # warm-up (builds the native library on first use)
+
+    times = {r.name: [] for r in runners}
+    last = {r.name: [None] * frames for r in runners}
+    for _ in range(repeats):
+        for r in runners:
+            r.reset()
+        for k in range(frames):
+            for r in runners:
+                dt, q, f, nfev = r.step(k)
+                times[r.name].append(dt)
+                last[r.name][k] = (q.copy(), f, nfev)
+    out = {"frames": frames, "repeats": repeats, "solvers": {}}
+    for r in runners:
+        qs = torch.from_numpy(np.stack([x[0] for x in last[r.name]]))
+        ee = ee_error_m(m64, qs, tg).numpy()
+        out["solvers"][r.name] = {
+            **latency_stats(times[r.name]),
+            "ee_error_median_mm": float(np.median(ee) * 1e3),
+            "ee_error_p95_mm": float(np.percentile(ee, 95) * 1e3),
+            "loss_median": float(np.median([x[1] for x in last[r.name]])),
+            "evaluations_median": float(np.median([x[2] for x in last[r.name]])),
+        }
+    s = out["solvers"]
+    if "reference_slsqp" in s:
+        ref_med = s["reference_slsqp"]["median_ms"]
+        for name in s:
+            s[name]["median_vs_reference_single"] = s[name]["median_ms"] / ref_med
+    return out
+
+
+def live_targets(s: dict) -> list[dict]:
+    """The issue's live targets from a ``bench_live`` result (needs the reference)."""
+    sv = s["solvers"]
+    if "reference_slsqp" not in sv:
+        return []
+    out = []
+    same = sv["slsqp_reference_loss"]
+    out.append({"target": "live SLSQP median <= 0.5x reference", "value": same["median_vs_reference_single"], "limit": 0.5,
+                "met": same["median_vs_reference_single"] <= 0.5})
+    out.append({"target": "live SLSQP p99 < 2 ms", "value": same["p99_ms"], "limit": 2.0, "met": same["p99_ms"] < 2.0})
+    ms = sv["multistart_k16"]
+    out.append({"target": "live multistart K=16 median <= 1x reference single-start", "value": ms["median_vs_reference_single"],
+                "limit": 1.0, "met": ms["median_vs_reference_single"] <= 1.0})
+    return out

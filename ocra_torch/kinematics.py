@@ -1,0 +1,219 @@
+"""Forward kinematics of a serial chain as a fused, batched chain product, with its geometric Jacobian.
+
+The chain is the list of frames a :class:`~ocra_torch.robot.RobotModel` keeps on the root -> EE
+path: frame 0 is the root, frame k has the fixed transform ``F_k = (R_F, p_F)`` from frame k-1
+to its joint and, for a moving joint, a motion about / along the unit axis ``a_k``:
+
+    T_k = T_{k-1} F_k M_k(theta_k),   M = Rot(a, theta) (revolute) | Trans(a theta) (prismatic) | I
+
+**Axis alignment.** For every frame pick a rotation ``C_k`` with ``C_k e_z = a_k`` (a signed
+permutation, exact in floating point, when ``a_k`` is a coordinate axis) and carry the
+*aligned* rotation ``Rt_k = R_k C_k`` instead of ``R_k``. Since ``Rot(a, theta) = C Rz(theta) C^T``:
+
+    Rt_k = Rt_{k-1} G_k Rz(theta_k),        G_k = C_{k-1}^T R_F C_k      (constant)
+    p_k  = p_{k-1} + Rt_{k-1} pt_k  [+ theta_k Rt_k e_z if prismatic],  pt_k = C_{k-1}^T p_F
+
+so each joint costs one product with a constant 3x3 matrix and a mix of two columns by
+``cos theta, sin theta``; the world axis of joint k is the third column of ``Rt_k`` and the
+link rotation is ``R_k = Rt_k C_k^T``.
+
+**Geometric Jacobian.** A point ``p`` rigidly attached at or below joint i moves with
+``dp/dtheta_i = w_i x (p - o_i)`` (revolute; ``w_i`` world axis, ``o_i`` joint origin) or
+``w_i`` (prismatic), and a link rotation below it with ``dR/dtheta_i = [w_i]x R`` (revolute)
+or 0. For a scalar ``L(p_1..p_m, R_ee)`` with ``g_j = dL/dp_j`` and a rotation gradient
+``rho`` (``dL = rho . delta`` for a world rotation ``R_ee <- exp([delta]x) R_ee``):
+
+    dL/dtheta_i = w_i . ( sum_{j below i} (p_j - o_i) x g_j + rho )        (revolute)
+                = w_i . sum_{j below i} g_j                                 (prismatic)
+
+and ``theta = A q + b`` (mimic and held joints) gives ``dL/dq = A^T dL/dtheta``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple, Sequence
+
+import numpy as np
+import torch
+
+FIXED, REVOLUTE, PRISMATIC = 0, 1, 2
+_KINDS = {"fixed": FIXED, "revolute": REVOLUTE, "prismatic": PRISMATIC}
+
+
+def align_z_to(axis: np.ndarray) -> np.ndarray:
+    """A rotation ``C`` (3, 3) with ``C @ e_z = axis`` (unit); exact 0 / +-1 entries for coordinate axes."""
+    z = np.asarray(axis, dtype=np.float64)
+    if np.array_equal(z, [0.0, 0.0, 1.0]):
+        return np.eye(3)
+    e = np.zeros(3)
+    e[int(np.argmin(np.abs(z)))] = 1.0  # the coordinate axis least aligned with z
+    x = np.cross(e, z)
+    x = x / np.linalg.norm(x)
+    y = np.cross(z, x)
+    return np.stack([x, y, z], axis=1)
+
+
+@dataclass(frozen=True)
+class ChainSpec:
+    """The constants of a serial chain, float64 numpy, frame 0 the root.
+
+    ``kind[k]``: FIXED / REVOLUTE / PRISMATIC; ``theta_index[k]``: index of frame k's joint in
+    the path joint values theta (-1 for fixed frames); ``G[k]``, ``pt[k]``: the aligned fixed
+    transform of frame k (module docstring; unused for k = 0); ``C[k]``: its axis alignment.
+    ``A``, ``b``: ``theta = A q + b``. ``names``: the frames' link names.
+    """
+
+    names: tuple[str, ...]
+    kind: tuple[int, ...]
+    theta_index: tuple[int, ...]
+    G: np.ndarray  # (F, 3, 3)
+    pt: np.ndarray  # (F, 3)
+    C: np.ndarray  # (F, 3, 3)
+    A: np.ndarray  # (n_theta, dof)
+    b: np.ndarray  # (n_theta,)
+
+    @classmethod
+    def from_frames(
+        cls,
+        names: Sequence[str],
+        joint_types: Sequence[str],
+        T_parent_frame: Sequence[np.ndarray],
+        axes: Sequence[np.ndarray],
+        A: np.ndarray,
+        b: np.ndarray,
+    ) -> "ChainSpec":
+        """From per-frame URDF data: ``joint_types[k]`` 'fixed' | 'revolute' | 'prismatic', the
+        (4, 4) transform from frame k-1 to frame k's joint, the joint axis in that joint frame.
+        Moving frames take theta entries in order."""
+        F = len(names)
+        kind = tuple(_KINDS[t] for t in joint_types)
+        C = np.stack([np.eye(3) if kind[k] == FIXED else align_z_to(axes[k]) for k in range(F)])
+        G = np.zeros((F, 3, 3))
+        pt = np.zeros((F, 3))
+        G[0] = np.eye(3)
+        for k in range(1, F):
+            T = np.asarray(T_parent_frame[k], dtype=np.float64)
+            G[k] = C[k - 1].T @ T[:3, :3] @ C[k]
+            pt[k] = C[k - 1].T @ T[:3, 3]
+        theta_index, n = [], 0
+        for k in range(F):
+            theta_index.append(-1 if kind[k] == FIXED else n)
+            n += kind[k] != FIXED
+        if kind[0] != FIXED:
+            raise ValueError("frame 0 is the root and cannot have a joint")
+        if A.shape[0] != n:
+            raise ValueError(f"A has {A.shape[0]} rows for {n} moving frames")
+        return cls(tuple(names), kind, tuple(theta_index), G, pt, C, np.asarray(A, np.float64), np.asarray(b, np.float64))
+
+    @property
+    def n_theta(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def joint_frames(self) -> tuple[int, ...]:
+        """Frame index of each theta entry."""
+        return tuple(k for k in range(len(self.kind)) if self.kind[k] != FIXED)
+
+    def below(self, frames: Sequence[int]) -> np.ndarray:
+        """``(n_theta, len(frames))`` 1.0 where the frame moves with the joint (lies at or below it)."""
+        jf = np.array(self.joint_frames)
+        return (np.asarray(frames)[None, :] >= jf[:, None]).astype(np.float64)
+
+
+class ChainPoses(NamedTuple):
+    """Batched FK of every kept frame. ``N`` configurations."""
+
+    p_frames: torch.Tensor  # (N, F, 3) frame origins, root frame, m
+    w_joint: torch.Tensor  # (N, n_theta, 3) world unit axis of each joint
+    p_joint: torch.Tensor  # (N, n_theta, 3) world origin of each joint frame
+    R_ee: torch.Tensor  # (N, 3, 3) rotation of the last frame (the EE)
+
+
+class TorchChain:
+    """:class:`ChainSpec` as tensors of one dtype and device, with batched FK and Jacobian products."""
+
+    def __init__(self, spec: ChainSpec, dtype: torch.dtype, device: torch.device) -> None:
+        kw = dict(dtype=dtype, device=device)
+        self.spec = spec
+        self.dtype, self.device = dtype, device
+        self.G = torch.tensor(spec.G, **kw)
+        self.pt = torch.tensor(spec.pt, **kw)
+        C_ee = spec.C[-1]
+        self.C_ee_T = None if np.array_equal(C_ee, np.eye(3)) else torch.tensor(C_ee.T.copy(), **kw)
+        self.A = torch.tensor(spec.A, **kw)
+        self.b = torch.tensor(spec.b, **kw)
+        self.identity_map = spec.A.shape[0] == spec.A.shape[1] and np.array_equal(spec.A, np.eye(spec.A.shape[0])) and not spec.b.any()
+        self.revolute = torch.tensor([s == REVOLUTE for s in spec.kind if s != FIXED], device=device)
+        self._below: dict[tuple[int, ...], torch.Tensor] = {}
+
+    def below(self, frames: Sequence[int]) -> torch.Tensor:
+        """:meth:`ChainSpec.below` as a tensor (cached per frame list)."""
+        key = tuple(frames)
+        if key not in self._below:
+            self._below[key] = torch.tensor(self.spec.below(key), dtype=self.dtype, device=self.device)
+        return self._below[key]
+
+    def theta(self, q: torch.Tensor) -> torch.Tensor:
+        return q if self.identity_map else q @ self.A.T + self.b
+
+    def poses(self, q: torch.Tensor) -> ChainPoses:
+        """FK of ``q`` ``(N, dof)``; plain differentiable tensor operations (autograd works through them)."""
+        th = self.theta(q)
+        s = self.spec
+        N = q.shape[0]
+        Rt = None  # aligned rotation of the previous frame; None = identity (the root)
+        p = None
+        p_frames = [torch.zeros(N, 3, dtype=q.dtype, device=q.device)]
+        w_joint, p_joint = [], []
+        for k in range(1, len(s.kind)):
+            if Rt is None:
+                M = self.G[k].expand(N, 3, 3)
+                pos = self.pt[k].expand(N, 3)
+            else:
+                M = Rt @ self.G[k]
+                pos = p + Rt @ self.pt[k]
+            kind = s.kind[k]
+            if kind != FIXED:
+                t = th[:, s.theta_index[k], None]
+                if kind == REVOLUTE:
+                    c, sn = torch.cos(t), torch.sin(t)
+                    m0, m1 = M[:, :, 0], M[:, :, 1]
+                    M = torch.stack([m0 * c + m1 * sn, m1 * c - m0 * sn, M[:, :, 2]], dim=-1)
+                else:
+                    pos = pos + t * M[:, :, 2]
+                w_joint.append(M[:, :, 2])
+                p_joint.append(pos)
+            Rt, p = M, pos
+            p_frames.append(pos)
+        R_ee = Rt if self.C_ee_T is None else Rt @ self.C_ee_T
+        return ChainPoses(torch.stack(p_frames, dim=1), torch.stack(w_joint, dim=1), torch.stack(p_joint, dim=1), R_ee)
+
+    def vjp(self, poses: ChainPoses, frames: Sequence[int], g_points: torch.Tensor, rho: torch.Tensor | None) -> torch.Tensor:
+        """``dL/dq`` ``(N, dof)`` from ``g_points = dL/dp`` ``(N, m, 3)`` of the points at ``frames``
+        and the EE rotation gradient ``rho`` ``(N, 3)`` (module docstring)."""
+        below = self.below(frames)
+        P = poses.p_frames[:, list(frames)]  # (N, m, 3)
+        moment = below @ torch.linalg.cross(P, g_points)  # (N, n_theta, 3): sum_j p_j x g_j
+        force = below @ g_points  # (N, n_theta, 3): sum_j g_j
+        torque = moment - torch.linalg.cross(poses.p_joint, force)
+        if rho is not None:
+            torque = torque + rho[:, None, :]
+        gen = torch.where(self.revolute[:, None], torque, force)
+        d_theta = (poses.w_joint * gen).sum(-1)
+        return d_theta if self.identity_map else d_theta @ self.A
+
+    def point_jacobian(self, poses: ChainPoses, frames: Sequence[int]) -> torch.Tensor:
+        """``(N, m, 3, dof)``: ``dp_j/dq`` of the points at ``frames``."""
+        below, revolute = self.below(frames), self.revolute
+        P = poses.p_frames[:, list(frames)]  # (N, m, 3)
+        w = poses.w_joint[:, None]  # (N, 1, n_theta, 3)
+        lin = torch.linalg.cross(w.expand(-1, P.shape[1], -1, -1), P[:, :, None, :] - poses.p_joint[:, None])
+        lin = torch.where(revolute[None, None, :, None], lin, w)  # (N, m, n_theta, 3)
+        J = (lin * below.T[None, :, :, None]).transpose(-1, -2)  # (N, m, 3, n_theta)
+        return J if self.identity_map else J @ self.A
+
+    def rotation_jacobian(self, poses: ChainPoses) -> torch.Tensor:
+        """``(N, 3, dof)``: the EE's world angular velocity per unit ``dq``."""
+        J = torch.where(self.revolute[None, :, None], poses.w_joint, torch.zeros_like(poses.w_joint)).transpose(-1, -2)
+        return J if self.identity_map else J @ self.A

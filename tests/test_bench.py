@@ -1,0 +1,104 @@
+"""``ocra bench``: the performance suite runs at tiny sizes and writes well-formed JSON and markdown;
+the workloads are the ones the issues define. (Speed itself is only in the benchmark output.)"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from ocra_torch.bench import SUITE, BenchConfig, reference_chain_model, run_bench
+from ocra_torch.bench_fk import count_ops
+from ocra_torch.bench_report import markdown_report
+from ocra_torch.bench_workloads import stream_q, stream_targets
+from ocra_torch.cli import main
+from ocra_torch.robots import load_robot
+
+TINY = ["--frames", "6", "--repeats", "1", "--offline-frames", "24", "--offline-chunk", "12", "--quality-random", "6",
+        "--quality-clip-frames", "3", "--best-of", "8", "--batch-sizes", "1,16"]  # fmt: skip
+
+
+def test_rx200_stream_is_the_issue_7_definition():
+    model, _ = load_robot("rx200")
+    q = stream_q(model, 300).numpy()
+    lo, hi = model.lower_np, model.upper_np
+    t = np.arange(300)[:, None] / 30.0
+    amp = np.array([1.0, 0.5, 0.6, 0.6, 1.0])
+    f = np.array([0.1, 0.17, 0.23, 0.29, 0.13])
+    phase = np.random.default_rng(1).uniform(0, 6, 5)
+    np.testing.assert_array_equal(q, np.clip((lo + hi) / 2 + amp * np.sin(2 * np.pi * f * t + phase), lo, hi))
+    q_true, targets = stream_targets(model, 300)
+    p = model.link_positions(q_true, ["rx200/upper_arm_link", "rx200/forearm_link", "rx200/ee_gripper_link"])
+    torch.testing.assert_close(targets.p_elbow_m, p[:, 1])
+    torch.testing.assert_close(targets.p_hand_m, p[:, 2])
+
+
+def test_reference_chain_models():
+    m, cfg = reference_chain_model("rx200", "cpu")
+    assert m.chain_links[0] == "rx200/shoulder_link" and len(m.chain_links) == 5
+    m, cfg = reference_chain_model("panda", "cpu")
+    assert m.chain_links == ("panda_link0", "panda_link4", "panda_hand_tcp") and cfg.chain_links == m.chain_links
+
+
+def test_op_count_is_a_plausible_arithmetic_count():
+    model, cfg = load_robot("panda")
+    ops = count_ops(model, cfg.loss, batch=16)
+    assert 500 < ops < 20000
+
+
+def _check_suite(data: dict, robots, with_reference: bool):
+    for name in robots:
+        r = data["robots"][name]
+        assert set(SUITE) <= set(r)
+        live = r["live"]["reference_chain"]["solvers"]
+        want = {"slsqp_reference_loss", "slsqp_exact_loss", "slsqp_exact_loss_default", "multistart_k16"} | ({"reference_slsqp"} if with_reference else set())
+        assert set(live) == want
+        for v in live.values():
+            assert v["median_ms"] > 0 and v["p99_ms"] >= v["median_ms"] and math.isfinite(v["ee_error_median_mm"])
+        assert r["offline"]["multistart"]["frames_per_s"] > 0 and r["offline"]["multistart_exact"]["frames_per_s"] > 0
+        fl = r["floor"]
+        assert set(fl["paths"]) == {"1", "16"} and fl["floor"]["ops_per_config"] > 0
+        q = r["quality"]["workloads"]
+        assert "random" in q
+        for w in q.values():
+            for kind in ("exact", "reference"):
+                fr = [v["frac_local_min"] for k, v in w[kind].items() if k != "best_loss_median"]
+                assert all(0.0 <= x <= 1.0 for x in fr)
+        if with_reference:
+            assert r["offline"]["reference"]["frames_per_s"] > 0
+            assert 0.0 <= r["offline"]["multistart"]["frac_loss_le_reference"] <= 1.0
+            assert "reference_slsqp" in q["random"]["reference"]
+    names = {t["target"] for t in data["targets"]}
+    assert any("p99" in n for n in names) == with_reference
+    assert all(isinstance(t["met"], bool) for t in data["targets"])
+
+
+def test_suite_without_reference_runs_and_writes_json_and_markdown(tmp_path, capsys):
+    path = tmp_path / "bench.json"
+    assert main(["bench", "--sections", ",".join(SUITE), "--robots", "rx200", *TINY, "--json", str(path)]) == 0
+    data = json.loads(path.read_text())
+    _check_suite(data, ["rx200"], with_reference=False)
+    md = (tmp_path / "bench.md").read_text()
+    assert "### rx200" in md and "| solver |" in md and "Floor at B=16" in md
+    assert data["load_average"]["start"] is not None
+
+
+def test_compare_reference_runs_and_lists_the_targets(tmp_path, capsys):
+    pytest.importorskip("jax", reason="the reference needs the 'parity' extra")
+    pytest.importorskip("pyroki", reason="the reference needs the 'parity' extra")
+    path = tmp_path / "b.json"
+    md_path = tmp_path / "table.md"
+    assert main(["bench", "--compare-reference", "--robots", "rx200", *TINY, "--json", str(path), "--markdown", str(md_path)]) == 0
+    data = json.loads(path.read_text())
+    _check_suite(data, ["rx200"], with_reference=True)
+    md = md_path.read_text()
+    assert md.splitlines()[1:] == markdown_report(data).splitlines()[1:]  # the same tables (the first line has the time)
+    assert "### Targets" in md and "reference SLSQP (JAX/PyRoki)" in md
+
+
+def test_unknown_section_is_an_error():
+    with pytest.raises(ValueError, match="unknown bench sections"):
+        run_bench(BenchConfig(sections=("nope",)), echo=lambda *_: None)

@@ -1,0 +1,149 @@
+"""The native C kernels (ocra_torch.native): the same loss and gradient as the fused tensor path,
+the same multi-start L-BFGS as the tensor loop, and the sequence sweeps.
+
+Skipped (with the reason) where the library cannot be built: no C compiler."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from ocra_torch import native
+from ocra_torch.fused import flat_targets, loss_and_grad
+from ocra_torch.objective import ee_error_m, fk_targets, ocra_loss
+from ocra_torch.robot import RobotModel
+from ocra_torch.robots import load_robot
+from ocra_torch.solvers.lbfgs import LbfgsConfig, lbfgs_multistart, resolve_backend, sweep_refine
+
+pytestmark = pytest.mark.skipif(not native.available(), reason=f"native kernels unavailable: {native.error()}")
+KINDS = ("exact", "reference")
+
+
+def generic(model, n, seed):
+    g = torch.Generator().manual_seed(seed)
+    q = model.random_q(n, g)
+    t = fk_targets(model, model.random_q(n, g))
+    off = lambda: 0.03 * (torch.rand(n, 3, generator=g, dtype=torch.float64) - 0.5)  # noqa: E731
+    return q, t.with_positions(t.p_shoulder_m + off(), t.p_elbow_m + off(), t.p_hand_m + off())
+
+
+def _tgt(t, n):
+    return torch.cat(flat_targets(t, torch.Size([n]), n), -1).numpy()
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("name,chain", [("rx200", None), ("rx200", "reference"), ("panda", None), ("ur5", None), ("so101", None)])
+def test_native_loss_terms_and_gradient_match_fused(name, chain, kind):
+    model, cfg = load_robot(name, chain=chain)
+    lc = replace(cfg.loss, kind=kind)
+    q, t = generic(model, 600, 1)  # > one chunk: the threaded split is exercised
+    terms, g = loss_and_grad(model, q, flat_targets(t, torch.Size([600]), 600), lc)
+    f, gn, tn = native.objective_for(model, lc).evaluate(q.numpy(), _tgt(t, 600), terms=True)
+    np.testing.assert_allclose(f, terms.total.numpy(), rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(tn, torch.stack(terms[1:], -1).numpy(), rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(gn, g.numpy(), rtol=1e-11, atol=1e-13)
+
+
+def test_native_general_arm_with_mimic_prismatic_and_tilted_axes(tmp_path):
+    from test_kinematics import GENERAL_ARM, GENERAL_CHAIN
+
+    path = tmp_path / "general.urdf"
+    path.write_text(GENERAL_ARM)
+    model = RobotModel(path, "tip", chain_links=GENERAL_CHAIN, shoulder_link="l1", elbow_link="l3")
+    for kind in KINDS:
+        _, cfg = load_robot("rx200")
+        lc = replace(cfg.loss, kind=kind)
+        q, t = generic(model, 50, 2)
+        terms, g = loss_and_grad(model, q, flat_targets(t, torch.Size([50]), 50), lc)
+        f, gn = native.NativeObjective(model, lc).evaluate(q.numpy(), _tgt(t, 50))
+        np.testing.assert_allclose(f, terms.total.numpy(), rtol=1e-13, atol=1e-15)
+        np.testing.assert_allclose(gn, g.numpy(), rtol=1e-11, atol=1e-13)
+
+
+def test_native_edge_cases_finite_and_nan_for_bad_input():
+    model, cfg = load_robot("rx200")
+    q = model.random_q(8, torch.Generator().manual_seed(3))
+    exact = fk_targets(model, q)  # exact matches: zero distances
+    terms, _ = loss_and_grad(model, q, flat_targets(exact, torch.Size([8]), 8), cfg.loss)
+    f, g = native.objective_for(model, cfg.loss).evaluate(q.numpy(), _tgt(exact, 8))
+    np.testing.assert_allclose(f, terms.total.numpy(), rtol=1e-12, atol=1e-15)
+    assert np.isfinite(g).all()
+    bad = _tgt(exact, 8)
+    bad[2, 6] = math.nan
+    f, g = native.objective_for(model, cfg.loss).evaluate(q.numpy(), bad)
+    assert math.isnan(f[2]) and np.isnan(g[2]).all() and np.isfinite(f[[0, 1, 3]]).all()
+
+
+def test_single_eval_matches_batched_eval():
+    model, cfg = load_robot("panda")
+    q, t = generic(model, 4, 4)
+    obj = native.objective_for(model, cfg.loss)
+    f, g = obj.evaluate(q.numpy(), _tgt(t, 4))
+    one = obj.single()
+    for k in range(4):
+        tk = t[k]
+        one.set_target(tk.p_shoulder_m.tolist(), tk.p_elbow_m.tolist(), tk.p_hand_m.tolist(), tk.quat_hand_xyzw.tolist())
+        fk, gk = one.loss_and_grad(q[k].numpy())
+        assert fk == f[k] and np.array_equal(gk, g[k])
+
+
+@pytest.mark.parametrize("name", ["rx200", "panda"])
+def test_native_multistart_matches_the_tensor_loop(name):
+    """Same starts, same iteration: without restarts or early exits the two agree start by
+    start to rounding amplified by the iterations; the best loss per frame agrees tightly."""
+    model, cfg = load_robot(name)
+    q_true = model.random_q(24, torch.Generator().manual_seed(5))
+    targets = fk_targets(model, q_true)
+    lc = LbfgsConfig(num_starts=4, max_iter=25, restart_every=0, check_every=0)
+    a = lbfgs_multistart(model, targets, cfg.loss, replace(lc, backend="torch"), return_all=True)
+    b = lbfgs_multistart(model, targets, cfg.loss, replace(lc, backend="native"), return_all=True)
+    assert a.iterations == b.iterations == 25
+    close = (a.loss_all - b.loss_all).abs() <= 1e-9 + 1e-6 * a.loss_all.abs()
+    assert float(close.double().mean()) >= 0.9
+    torch.testing.assert_close(b.terms.total, ocra_loss(model, b.q_rad, targets, cfg.loss).total, atol=1e-15, rtol=1e-12)
+
+
+def test_native_multistart_solves_reachable_targets_and_is_deterministic():
+    model, cfg = load_robot("panda")
+    q_true = model.random_q(100, torch.Generator().manual_seed(6))
+    targets = fk_targets(model, q_true)
+    lc = LbfgsConfig(num_starts=16, backend="native")
+    r = lbfgs_multistart(model, targets, cfg.loss, lc)
+    assert float((ee_error_m(model, r.q_rad, targets) < 1e-3).double().mean()) >= 0.97
+    assert bool(((r.q_rad >= model.lower) & (r.q_rad <= model.upper)).all())
+    r2 = lbfgs_multistart(model, targets, cfg.loss, lc)
+    assert torch.equal(r.q_rad, r2.q_rad)
+
+
+def test_backend_resolution():
+    model, _ = load_robot("rx200")
+    assert resolve_backend(LbfgsConfig(), model) == "native"
+    assert resolve_backend(LbfgsConfig(bounds="project"), model) == "torch"
+    assert resolve_backend(LbfgsConfig(), model.to(torch.float32)) == "torch"
+    with pytest.raises(ValueError, match="float64 CPU"):
+        resolve_backend(LbfgsConfig(backend="native", bounds="project"), model)
+    with pytest.raises(ValueError, match="backend"):
+        LbfgsConfig(backend="gpu")
+
+
+def test_sweeps_never_increase_the_loss_and_spread_good_basins():
+    model, cfg = load_robot("rx200")
+    q = torch.from_numpy(np.stack([np.linspace(lo, hi, 120) for lo, hi in zip(model.lower_np * 0.5, model.upper_np * 0.5)], 1))
+    targets = fk_targets(model, q)
+    first = lbfgs_multistart(model, targets, cfg.loss, LbfgsConfig(num_starts=2, max_iter=15, restart_every=0))
+    swept = sweep_refine(model, targets, cfg.loss, first, LbfgsConfig(max_iter=60, restart_every=0), max_passes=3)
+    assert 2 <= swept.iterations <= 3
+    assert bool((swept.terms.total <= first.terms.total + 1e-15).all())
+    assert float(swept.terms.total.median()) < float(first.terms.total.median())
+    torch.testing.assert_close(swept.terms.total, ocra_loss(model, swept.q_rad, targets, cfg.loss).total, atol=1e-15, rtol=1e-12)
+
+
+def test_peak_rates_are_positive_and_simd_is_not_slower():
+    s = native.peak_rate(False, threads=1, n=1024, depth=256, repeats=2)
+    v = native.peak_rate(True, threads=1, n=1024, depth=256, repeats=2)
+    assert s["gops_per_s"] > 0 and v["gops_per_s"] > 0
+    assert v["gops_per_s"] > 0.5 * s["gops_per_s"]
