@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from . import native
 from .human import HumanFrames
 from .loss import LossConfig
 from .normalize import within_reach
@@ -145,6 +146,18 @@ class Retargeter:
             dt_now, dt_before = t_s - self._last_t, self._last_t - t_before
         return predict_start(self._warm, q_before, dt_now, dt_before, self._model64.lower_np, self._model64.upper_np)
 
+    def _terms(self, q_rad: np.ndarray, target: HumanFrames) -> tuple[float, float, float, float]:
+        """Loss, eps_s, eps_o, eps_ee at ``q_rad``: one native evaluation where the kernels
+        are built (a few microseconds), else the tensor loss (about a millisecond at B = 1)."""
+        if native.available():
+            fields = (target.p_shoulder_m, target.p_elbow_m, target.p_hand_m, target.quat_hand_xyzw)
+            tgt = np.concatenate([a.numpy().reshape(-1) for a in fields])
+            f, _, t = native.objective_for(self._model64, self.loss_cfg).evaluate(q_rad[None], tgt, threads=1, terms=True)
+            return float(f[0]), float(t[0, 0]), float(t[0, 1]), float(t[0, 2])
+        with torch.no_grad():
+            terms = ocra_loss(self._model64, torch.from_numpy(q_rad), target, self.loss_cfg)
+        return float(terms.total), float(terms.eps_s), float(terms.eps_o), float(terms.eps_ee)
+
     def _clip(self, q: np.ndarray) -> np.ndarray:
         return np.clip(q, self._model64.lower_np, self._model64.upper_np)
 
@@ -202,8 +215,8 @@ class Retargeter:
             cmd = self._clip(self._last_cmd + delta)
             limited = bool(np.any(np.abs(cmd - q) > 1e-12))
 
+        total, eps_s, eps_o, eps_ee = self._terms(cmd, target)
         with torch.no_grad():
-            terms = ocra_loss(self._model64, torch.from_numpy(cmd), target, self.loss_cfg)
             ee = float((self._model64.fk(torch.from_numpy(cmd)).p_root_chain[-1] - target.p_hand_m).norm())
         self._warm_prev = None if mode == "multistart" else (self._warm, self._last_t)
         self._warm = q
@@ -216,10 +229,10 @@ class Retargeter:
             self.joint_names,
             cmd,
             q,
-            float(terms.total),
-            float(terms.eps_s),
-            float(terms.eps_o),
-            float(terms.eps_ee),
+            total,
+            eps_s,
+            eps_o,
+            eps_ee,
             ee,
             time.perf_counter() - t0,
             mode,

@@ -176,3 +176,18 @@ def test_predicted_warm_start_moves_on_at_the_last_velocity(rx200, stream):
             np.testing.assert_allclose(starts[i], np.clip(want, model.lower_np, model.upper_np), atol=1e-12)
         ee = [r.ee_error_m for r in _run(Retargeter(model, cfg.loss, RetargeterConfig(warm_start=mode, max_speed_scale=None)), targets)]
         assert np.median(ee) < 2e-3, (mode, np.median(ee))
+
+
+def test_result_loss_terms_match_the_tensor_loss(rx200, stream):
+    """The terms a result reports (native kernels where built) are the tensor loss at its command."""
+    from ocra_torch.objective import ocra_loss
+
+    model, cfg = rx200
+    _, targets = stream
+    rt = Retargeter(model, cfg.loss)
+    m64 = model.to(dtype=torch.float64)
+    for k, r in enumerate(_run(rt, targets[:6])):
+        with torch.no_grad():
+            t = ocra_loss(m64, torch.from_numpy(r.q_rad), targets[k].to(dtype=torch.float64), cfg.loss)
+        np.testing.assert_allclose([r.loss, r.eps_s, r.eps_o, r.eps_ee],
+                                   [float(t.total), float(t.eps_s), float(t.eps_o), float(t.eps_ee)], rtol=1e-9, atol=1e-12)
