@@ -37,7 +37,7 @@ def driver(out_path: str) -> None:
     executor.add_node(node)
     spin = threading.Thread(target=executor.spin, daemon=True)
     spin.start()
-    for name, source in (("video", str(VIDEO)), ("images", IMAGES)):
+    for name, source, frames in (("video", str(VIDEO), 195), ("images", IMAGES, 10)):
         rec = {"skeleton": [], "gripper": [], "state": []}
         ns = f"/{name}"
         subs = [
@@ -53,13 +53,20 @@ def driver(out_path: str) -> None:
              "-p", f"skeleton_topic:={ns}/skeleton", "-p", f"gripper_topic:={ns}/gripper", "-p", f"state_topic:={ns}/state"],
             stdout=sys.stdout, stderr=sys.stderr)
         t0 = time.time()
-        # the node publishes the state every frame: done when it has gone quiet
-        while time.time() - t0 < 120 and proc.poll() is None:
+        # the node publishes the state every frame: done when every frame's state arrived, or
+        # when it has been quiet for long (a lost message), or at the time limit
+        while time.time() - t0 < 240 and proc.poll() is None and len(rec["state"]) < frames:
             time.sleep(0.5)
-            if rec["state"] and time.time() - rec["state"][-1][0] > 4.0:
+            if rec["state"] and time.time() - rec["state"][-1][0] > 30.0:
                 break
+        time.sleep(1.0)  # the last skeleton and gripper messages
         proc.terminate()
-        proc.wait(10)
+        try:
+            proc.wait(20)
+        except subprocess.TimeoutExpired:
+            print(f"camera_tracker ({name}) ignored SIGTERM for 20 s: killed", flush=True)
+            proc.kill()
+            proc.wait()
         for s in subs:
             node.destroy_subscription(s)
         rec["frames"] = len(rec["state"])
@@ -77,7 +84,7 @@ def run(tmp_path_factory):
     if not VIDEO.is_file():
         pytest.skip(f"shared media not found at {MEDIA} (it should sit beside the repository)")
     pytest.importorskip("mediapipe", reason="MediaPipe comes with the camera extra: pip install -e '.[camera]'")
-    return run_driver(__file__, tmp_path_factory.mktemp("camera") / "camera.json", timeout_s=400)
+    return run_driver(__file__, tmp_path_factory.mktemp("camera") / "camera.json", timeout_s=600)
 
 
 @pytest.fixture(scope="module")

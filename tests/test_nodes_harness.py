@@ -15,6 +15,7 @@ import os
 import random
 import shlex
 import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -60,11 +61,31 @@ def in_netns(argv: list[str]) -> list[str]:
 
 
 def run_driver(test_file: str, out_json: Path, *args: str, timeout_s: float = 240.0) -> dict:
-    """Run ``test_file``'s driver in a namespace; its JSON result plus its log under 'log'."""
+    """Run ``test_file``'s driver in a namespace; its JSON result plus its log under 'log'.
+
+    The driver runs in a session of its own and writes its log to a file (not a pipe, which a
+    node it started could hold open after it exits); when the driver ends, or after
+    ``timeout_s``, whatever is left in its session is killed, so no node outlives its test."""
     require_ros()
     argv = [sys.executable, str(Path(test_file).resolve()), "--driver", str(out_json), *args]
-    proc = subprocess.run(in_netns(argv), env=ros_env(), capture_output=True, text=True, timeout=timeout_s, cwd=REPO)
-    log = proc.stdout + proc.stderr
+    log_path = out_json.with_suffix(".log")
+    timed_out = False
+    with open(log_path, "w") as log_file:
+        proc = subprocess.Popen(in_netns(argv), env=ros_env(), stdout=log_file, stderr=subprocess.STDOUT, text=True,
+                                cwd=REPO, start_new_session=True)
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            timed_out = True
+        finally:
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            proc.wait()
+    log = log_path.read_text(errors="replace")
+    if timed_out:
+        pytest.fail(f"ROS driver {Path(test_file).name} did not finish in {timeout_s} s:\n{log[-6000:]}")
     if proc.returncode != 0 or not out_json.is_file():
         pytest.fail(f"ROS driver {Path(test_file).name} failed (exit {proc.returncode}):\n{log[-6000:]}")
     data = json.loads(out_json.read_text())

@@ -92,10 +92,14 @@ def test_visualizer_recording_holds_both_robots_human_and_loss(run):
     n = len(rec.frame)
     assert n > 2 * RUN_S  # logged at 30 Hz while data arrives
     human = rec.human_points_m
-    assert np.isfinite(human).all(axis=(1, 2)).mean() > 0.8
+    ok = np.isfinite(human).all(axis=(1, 2))
+    assert ok.any(), "no human chain was recorded"
+    # frames logged before the first skeleton arrived have none (how many depends on how fast the
+    # processes start); from the first one on, every frame holds the chain
+    first = int(np.argmax(ok))
+    assert ok[first:].mean() > 0.95 and n - first > 2 * RUN_S, (first, n, ok[first:].mean())
     model = load_robot("rx200")[0]
     arm = model.proportions()
-    ok = np.isfinite(human).all(axis=(1, 2))
     # the chain is drawn as the solver sees it: normalised to the robot (rx200 lengths)
     assert np.allclose(np.linalg.norm(human[ok, 1] - human[ok, 0], axis=1), arm.upper_arm_m)
     assert set(rec.joint_tracks) == {"commanded", "actual"}
