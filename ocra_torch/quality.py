@@ -291,19 +291,21 @@ def quality_targets(results: dict) -> list[dict]:
     return out
 
 
+COLUMNS = ("EE error mm (median / p95)", "elbow error mm", "orientation error deg", "local-minimum frames",
+           "velocity jumps", "solve ms/frame")
+
+
+def _cells(r: dict) -> list[str]:
+    """One method's row, in the order of ``COLUMNS``."""
+    pairs = [f"{r[k]['median']:.2f} / {r[k]['p95']:.2f}" for k in ("ee_error_mm", "elbow_error_mm", "orientation_error_deg")]
+    return pairs + [f"{100 * r['local_minimum_fraction']:.1f} %", str(r["velocity_jumps"]), f"{r['solve_ms_per_frame']:.3f}"]
+
+
 def format_workload(name: str, res: dict) -> str:
-    head = (
-        f"  {'method':32s} {'EE mm med/p95':>15s} {'elbow mm med/p95':>17s} {'orient deg med/p95':>19s} "
-        f"{'local min':>9s} {'v.jumps':>7s} {'ms/frame':>9s}"
-    )
-    lines = [f"{name} ({res['frames']} frames):", head]
+    widths = [max(len(c), 15) for c in COLUMNS]
+    lines = [f"{name} ({res['frames']} frames):", "  " + " ".join([f"{'method':32s}", *(f"{c:>{w}s}" for c, w in zip(COLUMNS, widths))])]
     for label, r in res["methods"].items():
-        ee, el, o = r["ee_error_mm"], r["elbow_error_mm"], r["orientation_error_deg"]
-        lines.append(
-            f"  {label:32s} {ee['median']:7.2f}/{ee['p95']:<7.2f} {el['median']:8.2f}/{el['p95']:<8.2f} "
-            f"{o['median']:9.2f}/{o['p95']:<9.2f} {100 * r['local_minimum_fraction']:8.1f}% {r['velocity_jumps']:7d} "
-            f"{r['solve_ms_per_frame']:9.3f}"
-        )
+        lines.append("  " + " ".join([f"{label:32s}", *(f"{c:>{w}s}" for c, w in zip(_cells(r), widths))]))
     return "\n".join(lines)
 
 
@@ -312,16 +314,11 @@ def format_markdown(results: dict) -> str:
     for name, w in results["workloads"].items():
         lines += [
             f"### {name} ({w['frames']} frames{', every target reachable' if w['reachable'] else ''})", "",
-            "| method | EE error mm (median / p95) | elbow error mm | orientation error deg | local-minimum frames | velocity jumps | solve ms/frame |",
-            "|---|---|---|---|---|---|---|",
+            "| method | " + " | ".join(COLUMNS) + " |",
+            "|---" * (len(COLUMNS) + 1) + "|",
         ]
         for label, r in w["methods"].items():
-            ee, el, o = r["ee_error_mm"], r["elbow_error_mm"], r["orientation_error_deg"]
-            lines.append(
-                f"| {label} | {ee['median']:.2f} / {ee['p95']:.2f} | {el['median']:.2f} / {el['p95']:.2f} | "
-                f"{o['median']:.2f} / {o['p95']:.2f} | {100 * r['local_minimum_fraction']:.1f} % | {r['velocity_jumps']} | "
-                f"{r['solve_ms_per_frame']:.3f} |"
-            )
+            lines.append(f"| {label} | " + " | ".join(_cells(r)) + " |")
         lines.append("")
     if results.get("targets"):
         lines += ["### Targets", "", "| target | measured | limit | met |", "|---|---|---|---|"]
