@@ -205,9 +205,10 @@ def run_sequence(model: RobotModel, w: Workload, loss: LossConfig) -> tuple[np.n
     return np.concatenate(qs), total, {"velocity_clipped_frames": clipped}
 
 
-def evaluate(model: RobotModel, w: Workload, run: MethodRun, best: np.ndarray, tol: float) -> dict:
+def evaluate(model: RobotModel, w: Workload, run: MethodRun, best: np.ndarray, tol: float, f: np.ndarray | None = None) -> dict:
+    """The metrics of one method; ``f``: its per-frame losses, when already computed."""
     e = errors(model, run.q_rad, w.targets)
-    f = frame_losses(model, run.q_rad, w.targets, run.loss)
+    f = frame_losses(model, run.q_rad, w.targets, run.loss) if f is None else f
     return {
         "loss_kind": run.loss.kind,
         "ee_error_mm": _stats(e["ee_m"], 1e3),
@@ -235,15 +236,16 @@ def workload_quality(model: RobotModel, robot_loss: LossConfig, w: Workload, cfg
         q, s, extra = run_sequence(model, w, exact)
         runs.append(MethodRun("exact loss + sequence", exact, q, s, extra))
     m64 = model.to(torch.float64, "cpu")
+    losses = {r.label: frame_losses(model, r.q_rad, w.targets, r.loss) for r in runs}
     best: dict[str, np.ndarray] = {}
     for kind, lc in (("reference", ref), ("exact", exact)):
         b = multistart_losses(m64, w.targets, lc, cfg.best_of, cfg.best_of_iters, 15, cfg.backend,
                               max(8, cfg.chunk_frames * 8 // cfg.best_of), seed=cfg.seed + 1)
         for r in runs:
             if r.loss.kind == kind:
-                b = np.minimum(b, frame_losses(model, r.q_rad, w.targets, lc))
+                b = np.minimum(b, losses[r.label])
         best[kind] = b
-    methods = {r.label: evaluate(model, w, r, best[r.loss.kind], cfg.local_min_tol) for r in runs}
+    methods = {r.label: evaluate(model, w, r, best[r.loss.kind], cfg.local_min_tol, losses[r.label]) for r in runs}
     return {"frames": w.frames, "segments": len(w.starts), "reachable": w.reachable, "methods": methods}
 
 
