@@ -11,6 +11,8 @@ out), pooled over frames and repeats.
   same convergence criterion, a cheaper loss + gradient per iteration.
 - ``slsqp_exact_loss``: the same on the product's default (exact) loss.
 - ``slsqp_exact_loss_default``: SLSQP with the product's settings on the exact loss (ftol 1e-6).
+- ``warm_lbfgs_exact_loss``: the product's live default on the exact loss (``WarmLbfgs``: one
+  warm L-BFGS solve, at most 30 iterations).
 - ``multistart_k16``: multi-start L-BFGS from 16 starts per frame (the warm start and 15
   random in-limit starts, new ones each frame) on the exact loss, ``live_ms_iters``
   iterations at most, no restarts (a fixed budget per frame).
@@ -30,6 +32,7 @@ from .loss import LossConfig
 from .objective import ee_error_m
 from .robot import RobotModel
 from .solvers.lbfgs import LbfgsConfig, lbfgs_multistart
+from .solvers.lbfgs_warm import WarmLbfgs
 from .solvers.slsqp import REFERENCE_FTOL, SlsqpConfig, SlsqpSolver
 
 
@@ -87,6 +90,13 @@ def bench_live(model: RobotModel, loss: LossConfig, frames: int, repeats: int, r
 
         runners.append(_Runner(name, our_solve, q0))
     exact = replace(loss, kind="exact")
+    warm_lbfgs = WarmLbfgs(m64, exact)
+
+    def warm_lbfgs_solve(k, q, warm):
+        r = warm_lbfgs.solve(tg[k], q, warm=warm)
+        return r.q_rad, r.loss, r.iterations, r.accepted
+
+    runners.append(_Runner("warm_lbfgs_exact_loss", warm_lbfgs_solve, q0))
     ms_cfg = LbfgsConfig(num_starts=16, max_iter=live_ms_iters, restart_every=0, check_every=5, backend=backend)
     frames_t = [tg[k].unsqueeze(0) for k in range(frames)]
 

@@ -25,6 +25,7 @@ def _live_rows(live: dict) -> list[str]:
         "slsqp_reference_loss": "ours SLSQP, same settings, reference loss",
         "slsqp_exact_loss": "ours SLSQP, same settings, exact loss",
         "slsqp_exact_loss_default": "ours SLSQP, product settings (ftol 1e-6), exact loss",
+        "warm_lbfgs_exact_loss": "ours warm L-BFGS (product default), exact loss",
         "multistart_k16": "ours multi-start K=16 (L-BFGS), exact loss",
     }
     rows = []

@@ -9,6 +9,13 @@ from dataclasses import replace
 import torch
 
 
+def _add_warm_solver_arg(p: argparse.ArgumentParser) -> None:
+    from .retargeter import WARM_SOLVERS
+
+    p.add_argument("--warm-solver", choices=WARM_SOLVERS, default="auto",
+                   help="warm-start solver: auto (lbfgs where the native kernels build, else slsqp), lbfgs, slsqp (the reference's)")
+
+
 def _add_robot_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", default=None, help="built-in robot name or robot YAML file (default: rx200)")
     p.add_argument("--urdf", default=None, help="any other arm: its URDF file (needs --ee)")
@@ -204,7 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=8.0, help="motion length in seconds (default 8)")
     p.add_argument("--fps", type=float, default=30.0, help="frame rate (default 30)")
     p.add_argument("--loss", choices=("exact", "reference"), default="exact", help="loss variant (default exact)")
-    p.add_argument("--warm-solver", choices=("slsqp", "lbfgs"), default="slsqp", help="warm-start solver")
+    _add_warm_solver_arg(p)
     p.add_argument("--device", default="cpu", help="torch device for the multi-start solve (cpu, cuda)")
     p.set_defaults(func=cmd_demo)
 
@@ -247,7 +254,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
     p.add_argument("--duration", type=float, default=8.0, help="synthetic: motion length in seconds")
     p.add_argument("--preview", action="store_true", help="show the camera image with the skeleton (c: calibrate, q: quit)")
-    p.add_argument("--warm-solver", choices=("slsqp", "lbfgs"), default="slsqp", help="warm-start solver")
+    _add_warm_solver_arg(p)
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1: fastest for one-frame solves)")
     p.set_defaults(func=cmd_live)
 

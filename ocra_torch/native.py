@@ -198,6 +198,13 @@ def objective_for(model: RobotModel, cfg: LossConfig) -> "NativeObjective":
     return obj
 
 
+def lbfgs_params(cfg, n_restarts: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """An ``LbfgsConfig`` as the kernels' parameter arrays ``(ip, dp)``."""
+    ip = np.array([cfg.max_iter, cfg.history, cfg.check_every, n_restarts], dtype=np.int32)
+    dp = np.array([cfg.c1, cfg.backtrack, cfg.ftol_rel, cfg.ftol_abs, cfg.gtol, cfg.initial_step, cfg.restart_progress])
+    return ip, dp
+
+
 class NativeObjective:
     """One robot and loss in the native library: evaluation and multi-start L-BFGS."""
 
@@ -258,6 +265,10 @@ class NativeObjective:
         """A one-configuration evaluator with preallocated buffers (the SLSQP path)."""
         return SingleEval(self)
 
+    def single_lbfgs(self, cfg) -> "SingleLbfgs":
+        """A one-start, one-target L-BFGS with preallocated buffers (the warm per-frame solve)."""
+        return SingleLbfgs(self, cfg)
+
     def lbfgs(
         self, tgt: np.ndarray, z0: np.ndarray, restart_at: list[int], z_restarts: np.ndarray | None, cfg, threads: int | None = None
     ) -> tuple[np.ndarray, np.ndarray, int]:
@@ -269,8 +280,7 @@ class NativeObjective:
         f = np.empty((B, K))
         ra = np.array(restart_at or [0], dtype=np.int32)
         zr = _f64(z_restarts) if restart_at else np.zeros(1)
-        ip = np.array([cfg.max_iter, cfg.history, cfg.check_every, len(restart_at)], dtype=np.int32)
-        dp = np.array([cfg.c1, cfg.backtrack, cfg.ftol_rel, cfg.ftol_abs, cfg.gtol, cfg.initial_step, cfg.restart_progress])
+        ip, dp = lbfgs_params(cfg, len(restart_at))
         iters = np.zeros(B, dtype=np.int32)
 
         def run(a: int, b: int) -> None:
@@ -295,8 +305,7 @@ class NativeObjective:
         sweep, the frames that took their predecessor's basin."""
         tgt = _f64(tgt)
         T = z.shape[0]
-        ip = np.array([cfg.max_iter, cfg.history, cfg.check_every, 0], dtype=np.int32)
-        dp = np.array([cfg.c1, cfg.backtrack, cfg.ftol_rel, cfg.ftol_abs, cfg.gtol, cfg.initial_step, cfg.restart_progress])
+        ip, dp = lbfgs_params(cfg)
         improved_per_pass: list[int] = []
         for p in range(max_passes):
             step = 1 if p % 2 == 0 else -1
@@ -332,3 +341,34 @@ class SingleEval:
         self._q[:] = q
         self._lib.ocra_eval(self._robot, 1, self._pq, self._pt, 0, self._pf, self._pg, None)
         return float(self._f[0]), self._g.copy()
+
+
+class SingleLbfgs:
+    """L-BFGS in the sine variables from one start against one target, no restarts: one kernel
+    call, buffers preallocated (the per-frame cost is the iterations, not the call)."""
+
+    def __init__(self, obj: NativeObjective, cfg) -> None:
+        self._lib = obj._lib
+        self._robot = obj._robot
+        self.dof = obj.dof
+        self._ip, self._dp = lbfgs_params(cfg)
+        self._t = np.zeros(13)
+        self._z = np.zeros(obj.dof)
+        self._f = np.zeros(1)
+        self._ra = np.zeros(1, dtype=np.int32)
+        self._zr = np.zeros(1)
+        self._it = np.zeros(1, dtype=np.int32)
+        self._args = tuple(_d(a) if a.dtype == np.float64 else _i(a) for a in (self._t, self._z, self._f, self._ra, self._zr))
+        self._pip, self._pdp, self._pit = _i(self._ip), _d(self._dp), _i(self._it)
+
+    def set_target(self, tgt) -> None:
+        """``tgt`` (13,): shoulder, elbow, hand (m), hand quaternion x y z w."""
+        self._t[:] = tgt
+
+    def solve(self, z0, max_iter: int) -> tuple[np.ndarray, float, int]:
+        """From ``z0`` (dof,), at most ``max_iter`` iterations: ``(z, L, iterations)``."""
+        self._z[:] = z0
+        self._ip[0] = max_iter
+        pt, pz, pf, pra, pzr = self._args
+        self._lib.ocra_lbfgs(self._robot, 1, 1, pt, pz, pf, pra, pzr, 1, self._pip, self._pdp, self._pit)
+        return self._z.copy(), float(self._f[0]), int(self._it[0])

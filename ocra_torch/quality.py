@@ -9,6 +9,9 @@ Methods:
   after frame, maxiter 10 warm / 50 on the first frame, ftol 1e-4);
 - ``exact loss + SLSQP``: the product's loss and SLSQP settings (ftol 1e-6), warm-started as
   the ``Retargeter`` does it (from the constant-velocity prediction of the next solution);
+- ``exact loss + warm L-BFGS``: the product's live default (``Retargeter(warm_solver="auto")``,
+  ``solvers/lbfgs_warm.py``): one warm L-BFGS solve per frame from the same prediction, at
+  most 30 iterations (200 on a segment's cold first frame);
 - ``exact loss + multi-start K``: batched multi-start L-BFGS, each frame on its own (the home
   pose and K-1 random in-limit starts), as ``ocra retarget --mode multistart`` runs it;
 - ``exact loss + sequence``: ``ocra retarget --mode sequence`` (offline/).
@@ -42,7 +45,13 @@ from .objective import ocra_loss
 from .retargeter import predict_start
 from .robot import RobotModel
 from .rotations import matrix_to_quat_wxyz, quat_wxyz_to_xyzw
+from .solvers.lbfgs_warm import WarmLbfgs
 from .solvers.slsqp import REFERENCE_FTOL, SlsqpConfig, SlsqpSolver
+
+
+REF_SLSQP = "reference loss + SLSQP"
+EXACT_SLSQP = "exact loss + SLSQP"
+EXACT_WARM = "exact loss + warm L-BFGS"  # the Retargeter's default warm solve (the live product)
 
 
 @dataclass(frozen=True)
@@ -156,15 +165,15 @@ class MethodRun:
     extra: dict = field(default_factory=dict)
 
 
-def run_slsqp_stream(model: RobotModel, w: Workload, loss: LossConfig, cfg: SlsqpConfig, predict: bool = False) -> tuple[np.ndarray, float]:
-    """Warm-started SLSQP frame after frame; each segment starts from ``q_init`` (a cold solve,
-    except on a reachable stream, whose first frame starts at the true q(0)). ``predict``: each
-    warm solve starts from the Retargeter's constant-velocity prediction, not the last solution."""
-    solver = SlsqpSolver(model, loss, cfg)
+def run_warm_stream(model: RobotModel, w: Workload, solver, predict: bool = False) -> tuple[np.ndarray, float]:
+    """A warm-started per-frame ``solver`` (``SlsqpSolver`` or ``WarmLbfgs``) frame after frame;
+    each segment starts from ``q_init`` (a cold solve, except on a reachable stream, whose first
+    frame starts at the true q(0)). ``predict``: each warm solve starts from the Retargeter's
+    constant-velocity prediction, not the last solution."""
     tg = w.targets.to(dtype=torch.float64, device="cpu")
     q = np.empty((w.frames, model.dof))
     seg_starts = set(w.starts)
-    lo, hi = solver.model.lower_np, solver.model.upper_np
+    lo, hi = model.lower_np, model.upper_np
     t0 = time.perf_counter()
     for k in range(w.frames):
         first = k in seg_starts
@@ -226,16 +235,17 @@ def workload_quality(model: RobotModel, robot_loss: LossConfig, w: Workload, cfg
     """Every method on one workload, each judged against the best loss known per frame."""
     ref = replace(robot_loss, kind="reference")
     exact = replace(robot_loss, kind="exact")
+    m64 = model.to(torch.float64, "cpu")
     runs = [
-        MethodRun("reference loss + SLSQP", ref, *run_slsqp_stream(model, w, ref, SlsqpConfig(ftol=REFERENCE_FTOL))),
-        MethodRun("exact loss + SLSQP", exact, *run_slsqp_stream(model, w, exact, SlsqpConfig(), predict=True)),
+        MethodRun(REF_SLSQP, ref, *run_warm_stream(m64, w, SlsqpSolver(m64, ref, SlsqpConfig(ftol=REFERENCE_FTOL)))),
+        MethodRun(EXACT_SLSQP, exact, *run_warm_stream(m64, w, SlsqpSolver(m64, exact, SlsqpConfig()), predict=True)),
+        MethodRun(EXACT_WARM, exact, *run_warm_stream(m64, w, WarmLbfgs(m64, exact), predict=True)),
     ]
     for k in cfg.multistart_k:
         runs.append(MethodRun(f"exact loss + multi-start K={k}", exact, *run_multistart(model, w, exact, k, cfg)))
     if cfg.sequence:
         q, s, extra = run_sequence(model, w, exact)
         runs.append(MethodRun("exact loss + sequence", exact, q, s, extra))
-    m64 = model.to(torch.float64, "cpu")
     losses = {r.label: frame_losses(model, r.q_rad, w.targets, r.loss) for r in runs}
     best: dict[str, np.ndarray] = {}
     for kind, lc in (("reference", ref), ("exact", exact)):
@@ -279,13 +289,13 @@ def quality_targets(results: dict) -> list[dict]:
 
     for wname, w in results["workloads"].items():
         m = w["methods"]
-        if w["reachable"] and wname.startswith("rx200") and "exact loss + SLSQP" in m:
-            e = m["exact loss + SLSQP"]
-            add(f"{wname}: exact loss + SLSQP EE error median (mm)", e["ee_error_mm"]["median"], 1.0)
-            add(f"{wname}: exact loss + SLSQP elbow error median (mm)", e["elbow_error_mm"]["median"], 2.0)
-            add(f"{wname}: exact loss + SLSQP orientation error median (deg)", e["orientation_error_deg"]["median"], 1.0)
-            ratio = e["solve_ms_per_frame"] / m["reference loss + SLSQP"]["solve_ms_per_frame"]
-            add(f"{wname}: exact loss + SLSQP solve time / reference loss + SLSQP", ratio, 1.0)
+        if w["reachable"] and wname.startswith("rx200") and EXACT_WARM in m:
+            e = m[EXACT_WARM]
+            add(f"{wname}: {EXACT_WARM} EE error median (mm)", e["ee_error_mm"]["median"], 1.0)
+            add(f"{wname}: {EXACT_WARM} elbow error median (mm)", e["elbow_error_mm"]["median"], 2.0)
+            add(f"{wname}: {EXACT_WARM} orientation error median (deg)", e["orientation_error_deg"]["median"], 1.0)
+            ratio = e["solve_ms_per_frame"] / m[REF_SLSQP]["solve_ms_per_frame"]
+            add(f"{wname}: {EXACT_WARM} solve time / {REF_SLSQP}", ratio, 1.0)
         if "exact loss + multi-start K=8" in m:
             add(f"{wname}: multi-start K=8 local-minimum frames", m["exact loss + multi-start K=8"]["local_minimum_fraction"], 0.01)
         if "exact loss + sequence" in m:

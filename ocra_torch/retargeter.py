@@ -3,7 +3,8 @@
 The Retargeter holds the state a stream needs: the warm start, the last command and the
 time of the last good frame. The first solve (and the first after the stream was lost for
 longer than ``stale_after_s``) is a batched multi-start L-BFGS; later ones warm-start from
-the previous solution (SLSQP, the reference's solver, or a few L-BFGS iterations). A bad
+the previous solution moved on at its last velocity (a warm L-BFGS solve by default, or
+SLSQP, the reference's solver). A bad
 frame (NaN, degenerate arm, beyond reach) or a failed solve returns ``ok=False`` with the
 reason, and leaves the warm start and the last command untouched.
 """
@@ -24,21 +25,25 @@ from .normalize import within_reach
 from .objective import fk_targets, ocra_loss
 from .robot import RobotModel
 from .solvers.lbfgs import LbfgsConfig, lbfgs_multistart
+from .solvers.lbfgs_warm import WARM_LBFGS, WarmLbfgs
 from .solvers.slsqp import SlsqpConfig, SlsqpSolver
 
-WARM_SOLVERS = ("slsqp", "lbfgs")
+WARM_SOLVERS = ("auto", "lbfgs", "slsqp")
 WARM_STARTS = ("predict", "previous")
 
 
 @dataclass(frozen=True)
 class RetargeterConfig:
-    warm_solver: str = "slsqp"  # solver for warm-started frames: 'slsqp' (reference) or 'lbfgs'
+    # solver for warm-started frames: 'lbfgs' (WarmLbfgs: one warm L-BFGS solve, in the native
+    # kernels about 50 us on the rx200 and exact), 'slsqp' (the reference's solver), or 'auto':
+    # 'lbfgs' where the native kernels build, else 'slsqp' (cheaper than the tensor L-BFGS)
+    warm_solver: str = "auto"
     # 'predict': start from the previous solution moved on at its last velocity (constant-velocity
     # prediction, clipped into the limits), which on a smooth stream halves the SLSQP evaluations;
     # 'previous': the previous solution itself (the reference)
     warm_start: str = "predict"
     multistart: LbfgsConfig = LbfgsConfig()  # first solve / after a lost stream
-    warm_lbfgs: LbfgsConfig = LbfgsConfig(num_starts=1, max_iter=30, restart_every=0)
+    warm_lbfgs: LbfgsConfig = WARM_LBFGS
     slsqp: SlsqpConfig = SlsqpConfig()
     stale_after_s: float = 0.5  # a gap between good frames longer than this counts as a lost stream
     max_speed_scale: float | None = 1.0  # per-step limit: scale * URDF joint velocity; None disables it
@@ -100,7 +105,11 @@ class Retargeter:
         self.loss_cfg = loss
         self.cfg = cfg
         self._model64 = model.to(dtype=torch.float64, device="cpu")
-        self._slsqp = SlsqpSolver(self._model64, loss, cfg.slsqp) if cfg.warm_solver == "slsqp" else None
+        self.warm_solver = cfg.warm_solver
+        if self.warm_solver == "auto":
+            self.warm_solver = "lbfgs" if native.available() else "slsqp"
+        self._slsqp = SlsqpSolver(self._model64, loss, cfg.slsqp) if self.warm_solver == "slsqp" else None
+        self._warm_lbfgs = WarmLbfgs(model, loss, cfg.warm_lbfgs) if self.warm_solver == "lbfgs" else None
         self._arm = self._model64.proportions()
         self._v_max = self._model64.velocity_np.copy()
         self._q_initial = None if q_initial_rad is None else self._clip(np.asarray(q_initial_rad, dtype=np.float64))
@@ -198,7 +207,10 @@ class Retargeter:
                     return self._fail(f"solver: SLSQP did not converge ({r.message})", t0, mode)
                 q = r.q_rad
             else:
-                q = self._lbfgs(target, self.cfg.warm_lbfgs, self._warm_start(t_s))
+                w = self._warm_lbfgs.solve(target, self._warm_start(t_s))
+                if not w.accepted:
+                    return self._fail("solver: warm L-BFGS gave a non-finite loss", t0, mode)
+                q = w.q_rad
         except Exception as exc:
             return self._fail(f"solver error: {type(exc).__name__}: {exc}", t0, mode)
         if not np.all(np.isfinite(q)):

@@ -54,7 +54,7 @@ def _check_suite(data: dict, robots, with_reference: bool):
         r = data["robots"][name]
         assert set(SUITE) <= set(r)
         live = r["live"]["reference_chain"]["solvers"]
-        want = {"slsqp_reference_loss", "slsqp_exact_loss", "slsqp_exact_loss_default", "multistart_k16"} | ({"reference_slsqp"} if with_reference else set())
+        want = {"slsqp_reference_loss", "slsqp_exact_loss", "slsqp_exact_loss_default", "warm_lbfgs_exact_loss", "multistart_k16"} | ({"reference_slsqp"} if with_reference else set())
         assert set(live) == want
         for v in live.values():
             assert v["median_ms"] > 0 and v["p99_ms"] >= v["median_ms"] and math.isfinite(v["ee_error_median_mm"])

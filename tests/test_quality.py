@@ -19,12 +19,13 @@ from ocra_torch.quality import (
     errors,
     evaluate,
     frame_losses,
-    run_slsqp_stream,
+    run_warm_stream,
     stream_workload,
     velocity_jumps,
 )
 from ocra_torch.robots import load_robot
-from ocra_torch.solvers.slsqp import REFERENCE_FTOL, SlsqpConfig
+from ocra_torch.solvers.lbfgs_warm import WarmLbfgs
+from ocra_torch.solvers.slsqp import REFERENCE_FTOL, SlsqpConfig, SlsqpSolver
 
 MOTION = Path(__file__).resolve().parents[2] / "shared" / "motion"
 
@@ -85,19 +86,25 @@ def test_local_minimum_fraction_and_solve_time_from_a_known_best(rx200, stream):
     assert np.all(frame_losses(model, home, w.targets, exact) > 1e-4)
 
 
-def test_exact_loss_slsqp_tracks_a_reachable_stream_where_the_reference_loss_cannot(rx200, stream):
+def test_exact_loss_tracks_a_reachable_stream_where_the_reference_loss_cannot(rx200, stream):
     """The defect issue 7 names: with its own settings the reference loss stops centimetres from
-    targets the robot can reach; the exact loss with the product's settings reaches them."""
+    targets the robot can reach; the exact loss with the product's settings reaches them, with
+    SLSQP and (to a micrometre) with the warm L-BFGS."""
     model, cfg = rx200
     w, _ = stream
-    q_ref, _ = run_slsqp_stream(model, w, replace(cfg.loss, kind="reference"), SlsqpConfig(ftol=REFERENCE_FTOL))
+    ref, exact = replace(cfg.loss, kind="reference"), replace(cfg.loss, kind="exact")
+    q_ref, _ = run_warm_stream(model, w, SlsqpSolver(model, ref, SlsqpConfig(ftol=REFERENCE_FTOL)))
     e_ref = errors(model, q_ref, w.targets)
     assert np.median(e_ref["ee_m"]) > 0.02
     for predict in (False, True):  # from the last solution, and from the Retargeter's prediction
-        q_exact, _ = run_slsqp_stream(model, w, replace(cfg.loss, kind="exact"), SlsqpConfig(), predict=predict)
+        q_exact, _ = run_warm_stream(model, w, SlsqpSolver(model, exact, SlsqpConfig()), predict=predict)
         e_exact = errors(model, q_exact, w.targets)
         assert np.median(e_exact["ee_m"]) < 1e-3 and np.median(e_exact["elbow_m"]) < 2e-3
         assert np.median(e_exact["orientation_deg"]) < 1.0
+        q_warm, _ = run_warm_stream(model, w, WarmLbfgs(model, exact), predict=predict)
+        e_warm = errors(model, q_warm, w.targets)
+        assert np.percentile(e_warm["ee_m"], 95) < 1e-6 and np.percentile(e_warm["elbow_m"], 95) < 1e-6
+        assert np.percentile(e_warm["orientation_deg"], 95) < 1e-3
 
 
 def test_bench_quality_command_writes_json_and_markdown(tmp_path, capsys):
@@ -110,8 +117,8 @@ def test_bench_quality_command_writes_json_and_markdown(tmp_path, capsys):
     data = json.loads(path.read_text())
     names = ["rx200 stream"] + (["rx200 clips"] if MOTION.is_dir() else [])
     assert list(data["workloads"]) == names
-    want = {"reference loss + SLSQP", "exact loss + SLSQP", "exact loss + multi-start K=8", "exact loss + multi-start K=32",
-            "exact loss + sequence"}
+    want = {"reference loss + SLSQP", "exact loss + SLSQP", "exact loss + warm L-BFGS", "exact loss + multi-start K=8",
+            "exact loss + multi-start K=32", "exact loss + sequence"}
     for name in names:
         methods = data["workloads"][name]["methods"]
         assert set(methods) == want
@@ -125,7 +132,7 @@ def test_bench_quality_command_writes_json_and_markdown(tmp_path, capsys):
     assert stream_methods["exact loss + multi-start K=8"]["ee_error_mm"]["median"] < 0.1
     assert stream_methods["reference loss + SLSQP"]["ee_error_mm"]["median"] > 10.0
     targets = {t["target"] for t in data["targets"]}
-    assert "rx200 stream: exact loss + SLSQP EE error median (mm)" in targets
+    assert "rx200 stream: exact loss + warm L-BFGS EE error median (mm)" in targets
     md = path.with_suffix(".md").read_text()
     assert "### rx200 stream (10 frames, every target reachable)" in md and "### Targets" in md
     assert QualityConfig().best_of == 256

@@ -4,11 +4,13 @@ import numpy as np
 import pytest
 import torch
 
+from ocra_torch import native
 from ocra_torch.bench import smooth_stream
 from ocra_torch.human import HumanFrames
 from ocra_torch.objective import fk_targets
 from ocra_torch.retargeter import Retargeter, RetargeterConfig
 from ocra_torch.robots import load_robot
+from ocra_torch.solvers.lbfgs_warm import WarmResult
 
 
 @pytest.fixture(scope="module")
@@ -27,7 +29,7 @@ def _run(rt, targets, t0=0.0, fps=30.0):
     return [rt.solve(targets[k], t0 + k / fps) for k in range(len(targets))]
 
 
-@pytest.mark.parametrize("warm_solver", ["slsqp", "lbfgs"])
+@pytest.mark.parametrize("warm_solver", ["auto", "slsqp", "lbfgs"])
 def test_first_multistart_then_warm_and_tracks(rx200, stream, warm_solver):
     model, cfg = rx200
     q_true, targets = stream
@@ -111,18 +113,36 @@ def test_no_rate_limit_when_disabled(rx200, stream):
     np.testing.assert_array_equal(r.q_rad, r.q_solution_rad)
 
 
-def test_solver_exception_is_reported_not_raised(rx200, stream, monkeypatch):
+@pytest.mark.parametrize("warm_solver", ["slsqp", "lbfgs"])
+def test_solver_exception_is_reported_not_raised(rx200, stream, monkeypatch, warm_solver):
     model, cfg = rx200
     _, targets = stream
-    rt = Retargeter(model, cfg.loss)
+    rt = Retargeter(model, cfg.loss, RetargeterConfig(warm_solver=warm_solver))
     assert rt.solve(targets[0], 0.0).ok
 
     def boom(*a, **k):
         raise RuntimeError("solver exploded")
 
-    monkeypatch.setattr(rt._slsqp, "solve", boom)
+    monkeypatch.setattr(rt._slsqp if warm_solver == "slsqp" else rt._warm_lbfgs, "solve", boom)
     r = rt.solve(targets[1], 1 / 30)
     assert not r.ok and "solver exploded" in r.reason
+    cmd = rt._last_cmd.copy()
+    monkeypatch.undo()
+    if warm_solver == "lbfgs":  # a non-finite loss is not a command
+        nan = WarmResult(np.full(model.dof, np.nan), float("nan"), False, 1, "native")
+        monkeypatch.setattr(rt._warm_lbfgs, "solve", lambda *a, **k: nan)
+        r = rt.solve(targets[1], 1 / 30)
+        assert not r.ok and "non-finite" in r.reason
+        np.testing.assert_array_equal(rt._last_cmd, cmd)
+
+
+def test_auto_warm_solver_is_lbfgs_with_the_native_kernels_and_slsqp_without(rx200, monkeypatch):
+    model, cfg = rx200
+    monkeypatch.setattr(native, "available", lambda: True)
+    assert Retargeter(model, cfg.loss).warm_solver == "lbfgs"
+    monkeypatch.setattr(native, "available", lambda: False)
+    rt = Retargeter(model, cfg.loss)
+    assert rt.warm_solver == "slsqp" and rt._slsqp is not None and rt._warm_lbfgs is None
 
 
 def test_config_validation():
@@ -156,15 +176,17 @@ def test_warm_up_leaves_the_stream_state_untouched(rx200, stream):
         np.testing.assert_allclose(a.q_rad, b.q_rad, atol=1e-9)
 
 
-def test_predicted_warm_start_moves_on_at_the_last_velocity(rx200, stream):
-    """warm_start='predict' starts SLSQP at q1 + (q1 - q0) * dt_now / dt_before (clipped into the
-    limits); 'previous' at q1. Both track the reachable stream."""
+@pytest.mark.parametrize("warm_solver", ["slsqp", "lbfgs"])
+def test_predicted_warm_start_moves_on_at_the_last_velocity(rx200, stream, warm_solver):
+    """warm_start='predict' starts the warm solve at q1 + (q1 - q0) * dt_now / dt_before (clipped
+    into the limits); 'previous' at q1. Both track the reachable stream."""
     model, cfg = rx200
     q_true, targets = stream
     for mode in ("predict", "previous"):
-        rt = Retargeter(model, cfg.loss, RetargeterConfig(warm_start=mode, max_speed_scale=None))
-        starts, solve = [], rt._slsqp.solve
-        rt._slsqp.solve = lambda target, q0, warm=True: (starts.append(np.array(q0)), solve(target, q0, warm=warm))[1]
+        rt = Retargeter(model, cfg.loss, RetargeterConfig(warm_solver=warm_solver, warm_start=mode, max_speed_scale=None))
+        solver = rt._slsqp if warm_solver == "slsqp" else rt._warm_lbfgs
+        starts, solve = [], solver.solve
+        solver.solve = lambda target, q0, warm=True: (starts.append(np.array(q0)), solve(target, q0, warm=warm))[1]
         times = [0.0, 1 / 30, 2 / 30, 4 / 30, 5 / 30]  # a frame skipped before the fourth
         res = [rt.solve(targets[k], t) for k, t in enumerate(times)]
         assert all(r.ok for r in res)
@@ -174,7 +196,8 @@ def test_predicted_warm_start_moves_on_at_the_last_velocity(rx200, stream):
         for i, (k, ratio) in enumerate([(2, 1.0), (3, 2.0), (4, 0.5)], start=1):
             want = sol[k - 1] + ratio * (sol[k - 1] - sol[k - 2]) if mode == "predict" else sol[k - 1]
             np.testing.assert_allclose(starts[i], np.clip(want, model.lower_np, model.upper_np), atol=1e-12)
-        ee = [r.ee_error_m for r in _run(Retargeter(model, cfg.loss, RetargeterConfig(warm_start=mode, max_speed_scale=None)), targets)]
+        rc = RetargeterConfig(warm_solver=warm_solver, warm_start=mode, max_speed_scale=None)
+        ee = [r.ee_error_m for r in _run(Retargeter(model, cfg.loss, rc), targets)]
         assert np.median(ee) < 2e-3, (mode, np.median(ee))
 
 

@@ -39,7 +39,7 @@ from ..loss import LossConfig, LossTerms
 from ..objective import ocra_loss
 from ..robot import RobotModel
 from .lbfgs_soa import SoaEngine
-from .lbfgs_step import EagerEngine, LbfgsStep, Reparam
+from .lbfgs_step import START_MARGIN, EagerEngine, LbfgsStep, Reparam
 
 
 BACKENDS = ("auto", "torch", "compile", "native")
@@ -177,10 +177,10 @@ def lbfgs_multistart(
     else:
         engine = EagerEngine(model, loss, cfg, tg)
 
-    st = engine.start(rp.z(q0).reshape(N, n))
+    st = engine.start(rp.z(q0, START_MARGIN).reshape(N, n))
     f_mark = engine.f(st).clone()
     # Random restarts are drawn before the loop: no host-to-device copy inside it.
-    z_restarts = rp.z(model.random_q(N * len(restart_at), gen)).view(len(restart_at), N, n) if restart_at else None
+    z_restarts = rp.z(model.random_q(N * len(restart_at), gen), START_MARGIN).view(len(restart_at), N, n) if restart_at else None
     used = 0  # restarts done
     check = cfg.check_every > 0 and model.device.type == "cpu"
     it = 0
@@ -223,10 +223,10 @@ def _native_multistart(model, target, loss, cfg, q0, rp, gen, restart_at, return
     """
     B, K, n = q0.shape
     obj = native.objective_for(model, loss)
-    z0 = rp.z(q0)
+    z0 = rp.z(q0, START_MARGIN)
     z_restarts = None
     if restart_at:
-        z_restarts = rp.z(model.random_q(B * K * len(restart_at), gen)).view(len(restart_at), B, K, n)
+        z_restarts = rp.z(model.random_q(B * K * len(restart_at), gen), START_MARGIN).view(len(restart_at), B, K, n)
     fields = (target.p_shoulder_m, target.p_elbow_m, target.p_hand_m, target.quat_hand_xyzw)
     tgt = torch.cat(fields, dim=-1).numpy()  # (B, 13)
     z, _, it = obj.lbfgs(tgt, z0.numpy(), restart_at, None if z_restarts is None else z_restarts.numpy(), cfg)

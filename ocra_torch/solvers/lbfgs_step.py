@@ -37,6 +37,14 @@ class LbfgsState(NamedTuple):
     active: torch.Tensor  # (N,) bool
 
 
+# Starts on a joint limit are moved this fraction of the half range inside it (Reparam.z).
+# Measured with the warm L-BFGS (30 iterations) on a 300-frame stream that holds joints on
+# their limits (rx200 / panda): without it the EE ends 167 / 452 mm off (median), joints frozen
+# on the limits; with 1e-2, 0.010 / 0.13 mm (p95 0.11 / 0.73 mm). 1e-3 still froze joints
+# leaving a limit (rx200 shoulder: 14 mm off after 100 iterations, 0.1 rad from its limit).
+START_MARGIN = 1e-2
+
+
 class Reparam:
     """q = c + r sin(z) on bounded joints, q = z on continuous ones (or q = z everywhere)."""
 
@@ -53,8 +61,12 @@ class Reparam:
         """``dL/dz`` from ``dL/dq`` (the chain rule in the order autograd applies it)."""
         return torch.where(self.bounded, (g_q * self.r) * torch.cos(z), g_q)
 
-    def z(self, q: torch.Tensor) -> torch.Tensor:
-        u = ((q - self.c) / torch.where(self.r > 0, self.r, torch.ones_like(self.r))).clamp(-1.0, 1.0)
+    def z(self, q: torch.Tensor, margin: float = 0.0) -> torch.Tensor:
+        """``z`` of ``q``; ``margin`` (a fraction of the half range) moves a ``q`` on a limit that
+        far inside it. A start exactly on a limit sits on the flat top of the sine, where
+        ``dq/dz = 0``: that joint would never move off the limit (``START_MARGIN``)."""
+        one = 1.0 - margin
+        u = ((q - self.c) / torch.where(self.r > 0, self.r, torch.ones_like(self.r))).clamp(-one, one)
         return torch.where(self.bounded, torch.asin(u), q)
 
 
