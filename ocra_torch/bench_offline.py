@@ -9,9 +9,10 @@
   (``<= reference + LOSS_TOL``).
 - ``multistart_sweeps``: the multi-start with fewer iterations (``sweep_first_iters``), then
   propagation sweeps along the sequence (``solvers.lbfgs.sweep_refine``: forward, backward, ...,
-  each frame re-solved from its own best and its predecessor's solution, ``sweep_iters``
-  iterations, until fewer than 2 % of the frames take their neighbour's basin in a sweep, at most 4): K = 8 starts per frame
-  plus 2 per sweep; the offline mode that uses the sequence, as the reference's warm start does.
+  each frame re-solved from its predecessor's solution, ``sweep_iters`` iterations at most, the
+  better of old and new kept, until fewer than 2 % of the frames improve in a sweep, at most
+  4): K = 8 starts per frame plus 1 per sweep; the offline mode that uses the sequence, as the
+  reference's warm start does.
 - ``multistart_exact``: the plain multi-start on the exact loss and the robot's default chain,
   with EE errors.
 """
@@ -102,7 +103,7 @@ def bench_offline(
         f_sw = r_sw.terms.total.numpy()
         finals["multistart_sweeps"] = f_sw
         out["multistart_sweeps"] = {
-            "solver": f"L-BFGS K={k}, {sweep_first_iters} iterations + {r_sw.iterations} sweeps of {sweep_iters}",
+            "solver": f"L-BFGS K={k}, {sweep_first_iters} iterations + {r_sw.iterations} sweeps of {sweep_iters} from the predecessor",
             "loss": "reference", "seconds": dt_sw, "frames_per_s": frames / dt_sw, "loss_median": float(np.median(f_sw)),
             "multistart_only_seconds": dt_ms, "sweeps": r_sw.iterations,
         }  # fmt: skip

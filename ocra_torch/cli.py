@@ -163,6 +163,8 @@ def cmd_retarget(args: argparse.Namespace) -> int:
         r = replace(r, chunk_frames=args.chunk)
     if args.starts:
         r = replace(r, multistart=replace(r.multistart, num_starts=args.starts))
+    if args.sweeps is not None:
+        r = replace(r, sweeps=args.sweeps)
     inp = cfg.input if args.side is None else replace(cfg.input, side=args.side)
     outs = cfg.outputs
     if args.no_rrd:
@@ -236,6 +238,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--loss", choices=("exact", "reference"), default=None, help="loss variant (default: the robot's, exact)")
     p.add_argument("--chunk", type=int, default=None, help="frames solved at once (default 1024)")
     p.add_argument("--starts", type=int, default=None, help="multi-start K (default 8)")
+    p.add_argument("--sweeps", type=int, default=None,
+                   help="multistart mode: up to N propagation sweeps along each chunk after the multi-start (default 0; CPU)")
     p.add_argument("--no-rrd", action="store_true", help="do not write the rerun recording")
     p.add_argument("--no-plot", action="store_true", help="do not write the PNG plot")
     p.add_argument("--bag", action="store_true", help="also write a rosbag2 of sensor_msgs/JointState")

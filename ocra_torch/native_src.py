@@ -497,10 +497,13 @@ void ocra_lbfgs(const Robot* R, int B, int K, const double* tgt, double* z, doub
    two starts, its own best z and the (updated) best z of the frame before it in the sweep order,
    and keeps the better result. z (T x n) and f (T) in/out; tgt (T x 13). Returns the number of
    frames where the predecessor's start won by more than 1e-12 + 1e-6 |f| over the frame's own
-   (a basin carried over from the neighbour, not further polish of the frame's own). */
+   (a basin carried over from the neighbour, not further polish of the frame's own).
+   ip[4] = 1 (predecessor only): frame k is solved from its predecessor's z alone, and only where
+   that lies farther than dp[7] (max |dz|) from its own; its own solution is kept otherwise. */
 int ocra_sweep(const Robot* R, int a, int b, int step, const double* tgt, double* z, double* f, const int* ip, const double* dp) {
     LbfgsParams P;
-    const int n = R->dof;
+    const int n = R->dof, pred_only = ip[4];
+    const double skip_within = dp[7];
     int k, j, dummy = 0, improved = 0;
     double zz[2 * MAXD], ff[2], f0;
     P.max_iter = ip[0]; P.M = ip[1]; P.check_every = ip[2]; P.n_restarts = 0;
@@ -509,6 +512,22 @@ int ocra_sweep(const Robot* R, int a, int b, int step, const double* tgt, double
     if (P.M > 64) P.M = 64;
     for (k = (step > 0 ? a + 1 : b - 2); step > 0 ? k < b : k >= a; k += step) {
         const int prev = k - step;
+        if (pred_only) {
+            double dmax = 0.0;
+            for (j = 0; j < n; j++) {
+                double d = fabs(z[(size_t)k * n + j] - z[(size_t)prev * n + j]);
+                if (d > dmax) dmax = d;
+            }
+            if (!(dmax > skip_within) && isfinite(f[k])) continue;
+            for (j = 0; j < n; j++) zz[j] = z[(size_t)prev * n + j];
+            lbfgs_frame(R, &P, 1, tgt + (size_t)k * 13, zz, ff, &dummy, zz, 0);
+            if (isfinite(ff[0]) && (!isfinite(f[k]) || ff[0] < f[k] - 1e-12 - 1e-6 * fabs(f[k]))) {
+                f[k] = ff[0];
+                memcpy(z + (size_t)k * n, zz, sizeof(double) * n);
+                improved++;
+            }
+            continue;
+        }
         for (j = 0; j < n; j++) { zz[j] = z[(size_t)k * n + j]; zz[n + j] = z[(size_t)prev * n + j]; }
         lbfgs_frame(R, &P, 2, tgt + (size_t)k * 13, zz, ff, &dummy, zz, 0);
         f0 = f[k];

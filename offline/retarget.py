@@ -5,7 +5,8 @@
   without the live rate limit or reach filter (offline there is no robot to protect, and the
   best effort at an out-of-reach target is still the most useful answer; such frames are counted).
 - ``multistart``: batched multi-start L-BFGS over every frame of a chunk at once; each
-  frame independently gets the best of K starts.
+  frame independently gets the best of K starts; with ``sweeps``, then propagation sweeps
+  along the chunk (each frame re-solved from its neighbour's solution, the better kept).
 - ``sequence`` (default): the same K candidates per frame, then one IK branch chosen along
   the whole chunk by dynamic programming, refined with a temporal smoothness term and
   clipped to the URDF joint-velocity limits (:mod:`.sequence`).
@@ -24,13 +25,14 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import torch
 
+from .. import native
 from ..human import HumanFrames
 from ..loss import LossConfig
 from ..normalize import NormalizeConfig, normalize_to_robot, within_reach
 from ..objective import ee_error_m, ocra_loss
 from ..retargeter import Retargeter, RetargeterConfig
 from ..robot import RobotModel
-from ..solvers.lbfgs import LbfgsConfig, lbfgs_multistart
+from ..solvers.lbfgs import LbfgsConfig, lbfgs_multistart, resolve_backend, sweep_refine
 from ..solvers.slsqp import SlsqpConfig
 from ..trajectory import Trajectory
 from .sequence import (
@@ -54,6 +56,11 @@ class RetargetConfig:
     # 300 iterations with restarts every 15: local-minimum frames on the motion clips 1.7-1.9 %
     # with 200 / 20, under 1 % with these (ocra bench --quality, docs/benchmarks.md)
     multistart: LbfgsConfig = LbfgsConfig(num_starts=8, max_iter=300, restart_every=15)
+    # multistart mode: up to this many propagation sweeps along each chunk after the multi-start
+    # (solvers.lbfgs.sweep_refine: each frame re-solved from its neighbour's solution, the better
+    # kept; native CPU kernels only). 0: none, every frame on its own.
+    sweeps: int = 0
+    sweep: LbfgsConfig = LbfgsConfig(max_iter=60, restart_every=0)  # the re-solve of each frame in a sweep
     sequence: SequenceConfig = SequenceConfig()
     slsqp: SlsqpConfig = SlsqpConfig()  # per-frame mode
     normalize: NormalizeConfig = NormalizeConfig()
@@ -65,6 +72,8 @@ class RetargetConfig:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
         if self.chunk_frames < 1 or self.overlap_frames < 0:
             raise ValueError("chunk_frames must be >= 1 and overlap_frames >= 0")
+        if self.sweeps < 0:
+            raise ValueError(f"sweeps must be >= 0, got {self.sweeps}")
 
 
 @dataclass(frozen=True)
@@ -134,9 +143,17 @@ def _solve_multistart(model, targets, valid, loss, cfg, progress) -> np.ndarray:
     T = len(valid)
     q = np.full((T, model.dof), np.nan)
     idx = np.flatnonzero(valid)
+    if cfg.sweeps and resolve_backend(replace(cfg.sweep, backend="auto"), model) != "native":
+        raise ValueError(
+            f"multistart sweeps need the native CPU kernels (a float64 CPU model; here {model.dtype} on {model.device}"
+            f"{'' if native.available() else ', kernels unavailable: ' + str(native.error())}): use --device cpu, or --sweeps 0"
+        )
     for s in range(0, len(idx), cfg.chunk_frames):
         sel = idx[s : s + cfg.chunk_frames]
-        res = _multistart_chunk(model, targets[torch.as_tensor(sel, device=model.device)], loss, cfg, False)
+        chunk_targets = targets[torch.as_tensor(sel, device=model.device)]
+        res = _multistart_chunk(model, chunk_targets, loss, cfg, False)
+        if cfg.sweeps:
+            res = sweep_refine(model, chunk_targets, loss, res, cfg.sweep, max_passes=cfg.sweeps, min_passes=min(2, cfg.sweeps))
         q[sel] = res.q_rad.detach().cpu().to(torch.float64).numpy()
         progress(len(sel))
     progress(T - len(idx))

@@ -130,13 +130,16 @@ def test_backend_resolution():
         LbfgsConfig(backend="gpu")
 
 
-def test_sweeps_never_increase_the_loss_and_spread_good_basins():
+@pytest.mark.parametrize("starts", ["predecessor", "both"])
+def test_sweeps_never_increase_the_loss_and_spread_good_basins(starts):
     model, cfg = load_robot("rx200")
     q = torch.from_numpy(np.stack([np.linspace(lo, hi, 120) for lo, hi in zip(model.lower_np * 0.5, model.upper_np * 0.5)], 1))
     targets = fk_targets(model, q)
     first = lbfgs_multistart(model, targets, cfg.loss, LbfgsConfig(num_starts=2, max_iter=15, restart_every=0))
-    swept = sweep_refine(model, targets, cfg.loss, first, LbfgsConfig(max_iter=60, restart_every=0), max_passes=3)
+    swept = sweep_refine(model, targets, cfg.loss, first, LbfgsConfig(max_iter=60, restart_every=0), max_passes=3, starts=starts)
     assert 2 <= swept.iterations <= 3
+    # every target is reachable: the propagated solutions reach the match on nearly every frame
+    assert float((swept.terms.total < 1e-10).float().mean()) > 0.95 > float((first.terms.total < 1e-10).float().mean())
     assert bool((swept.terms.total <= first.terms.total + 1e-15).all())
     assert float(swept.terms.total.median()) < float(first.terms.total.median())
     torch.testing.assert_close(swept.terms.total, ocra_loss(model, swept.q_rad, targets, cfg.loss).total, atol=1e-15, rtol=1e-12)

@@ -109,3 +109,19 @@ def test_bad_clip_shapes_and_times(rx200):
         retarget_clip(rx200, t2, tgt, LossConfig())
     with pytest.raises(ValueError, match="mode"):
         RetargetConfig(mode="fastest")
+
+
+def test_multistart_sweeps_carry_solutions_along_the_clip(rx200):
+    """A weak multi-start (2 starts, 10 iterations) leaves frames short of the match; sweeps
+    re-solve each frame from its neighbour's solution and never make a frame worse."""
+    t, _, tgt = reachable_stream(rx200, T=60)
+    weak = RetargetConfig(mode="multistart", multistart=LbfgsConfig(num_starts=2, max_iter=10, restart_every=0), normalize=METRIC,
+                          chunk_frames=30)
+    plain = retarget_clip(rx200, t, tgt, LossConfig(), weak)
+    swept = retarget_clip(rx200, t, tgt, LossConfig(), replace(weak, sweeps=3))
+    assert (swept.trajectory.loss <= plain.trajectory.loss + 1e-15).all()
+    assert np.median(plain.trajectory.ee_error_m) > 1e-3 > np.median(swept.trajectory.ee_error_m) * 100
+    with pytest.raises(ValueError, match="sweeps must be >= 0"):
+        RetargetConfig(sweeps=-1)
+    with pytest.raises(ValueError, match="native CPU kernels"):
+        retarget_clip(rx200.to(torch.float32), t, tgt, LossConfig(), replace(weak, sweeps=2))

@@ -250,15 +250,18 @@ def sweep_refine(
     max_passes: int = 4,
     min_passes: int = 2,
     settle_fraction: float = 0.02,
+    starts: str = "predecessor",
 ) -> MultiStartResult:
     """Offline refinement of a multi-start result over a *sequence* of frames (batch axis = time).
 
     Sweeps through the sequence, alternately forward and backward: each frame is re-solved by
-    L-BFGS (``cfg.max_iter`` iterations, no restarts) from two starts, its own best solution and
-    its predecessor's in the sweep, and keeps the better of its old and new results, so a good
-    basin found in one frame spreads to its neighbours (the warm start a per-frame solver gets
-    for free). After ``min_passes`` sweeps it stops as soon as fewer than ``settle_fraction``
-    of the frames took their predecessor's basin in a sweep (at most ``max_passes``). Native backend only (float64
+    L-BFGS (``cfg.max_iter`` iterations, no restarts) from its predecessor's solution in the
+    sweep (``starts="predecessor"``), or from two starts, that one and its own best
+    (``starts="both"``, about twice the work), and keeps the better of its old and new results,
+    so a good basin found in one frame spreads to its neighbours and each frame continues from
+    its neighbour's progress (what a warm-started per-frame solver gets for free). After
+    ``min_passes`` sweeps it stops as soon as fewer than ``settle_fraction`` of the frames
+    improved in a sweep (at most ``max_passes``). Native backend only (float64
     CPU); the sequence is cut into one piece per thread. Losses never increase. Returns the
     refined result (``q_all`` and ``loss_all`` are those of the multi-start; ``iterations`` is
     the number of sweeps).
@@ -272,7 +275,9 @@ def sweep_refine(
     tgt = torch.cat(fields, dim=-1).numpy()
     z = np.ascontiguousarray(rp.z(result.q_rad).numpy())
     f = np.ascontiguousarray(result.terms.total.numpy(), dtype=np.float64).copy()
-    passes = obj.sweep(tgt, z, f, cfg, max_passes, min_passes, settle_fraction)
+    if starts not in ("predecessor", "both"):
+        raise ValueError(f"starts must be 'predecessor' or 'both', got {starts!r}")
+    passes = obj.sweep(tgt, z, f, cfg, max_passes, min_passes, settle_fraction, predecessor_only=starts == "predecessor")
     q = model.clamp(rp.q(torch.from_numpy(z)))
     fv, _, t = obj.evaluate(q.numpy(), tgt, terms=True)
     t = torch.from_numpy(t)
