@@ -40,7 +40,10 @@ from .robot import RobotModel
 _LOCK = threading.Lock()
 _LIB: ctypes.CDLL | None = None
 _ERROR: str | None = None
-_FLAGS = ["-O2", "-march=native", "-fno-math-errno", "-fPIC", "-shared", "-std=c99"]
+_FLAGS = ["-O3", "-march=native", "-fno-math-errno", "-fPIC", "-shared", "-std=c99", "-fopenmp-simd",
+          "-fno-builtin-sin", "-fno-builtin-cos"]  # sin and cos apart: fused into a scalar sincos they do not vectorise
+# libmvec (glibc's vector math) for the vectorised kernel; without it, the same loops with scalar math
+_VARIANTS = ((["-lmvec"], []), (["-DOCRA_NO_MVEC"], ["-DOCRA_NO_MVEC"]))
 
 _dptr = ctypes.POINTER(ctypes.c_double)
 _iptr = ctypes.POINTER(ctypes.c_int)
@@ -74,7 +77,7 @@ def _build() -> ctypes.CDLL:
     cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
     if cc is None:
         raise RuntimeError("no C compiler (gcc or $CC) found")
-    key = hashlib.sha256((C_SOURCE + " ".join(_FLAGS) + cc + _cpu_tag()).encode()).hexdigest()[:16]
+    key = hashlib.sha256((C_SOURCE + " ".join(_FLAGS) + repr(_VARIANTS) + cc + _cpu_tag()).encode()).hexdigest()[:16]
     folder = _cache_dir() / f"native-{key}"
     lib_path = folder / "ocra_native.so"
     if not lib_path.exists():
@@ -82,9 +85,14 @@ def _build() -> ctypes.CDLL:
         src = folder / "ocra_native.c"
         src.write_text(C_SOURCE)
         tmp = folder / f"ocra_native.{os.getpid()}.so"  # build beside, then rename: safe with other processes
-        proc = subprocess.run([cc, *_FLAGS, str(src), "-o", str(tmp), "-lm"], capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise RuntimeError(f"{cc} failed: {proc.stderr.strip()[:2000]}")
+        errors = []
+        for link, defines in _VARIANTS:
+            proc = subprocess.run([cc, *_FLAGS, *defines, str(src), "-o", str(tmp), *link, "-lm"], capture_output=True, text=True)
+            if proc.returncode == 0:
+                break
+            errors.append(proc.stderr.strip()[:2000])
+        else:
+            raise RuntimeError(f"{cc} failed: {errors[-1]}")
         os.replace(tmp, lib_path)
     lib = ctypes.CDLL(str(lib_path))
     lib.ocra_robot_size.restype = ctypes.c_int
@@ -152,8 +160,13 @@ def _run_chunks(fn, total: int, threads: int, min_chunk: int) -> None:
             _POOL = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="ocra-native")
             _POOL_SIZE = threads
     bounds = np.linspace(0, total, threads + 1).round().astype(int)
-    for fut in [_POOL.submit(fn, int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]:
-        fut.result()
+    # the first chunk in the calling thread: one thread wake-up fewer (tens of us on a VM)
+    futures = [_POOL.submit(fn, int(a), int(b)) for a, b in zip(bounds[1:-1], bounds[2:]) if b > a]
+    try:
+        fn(int(bounds[0]), int(bounds[1]))
+    finally:
+        for fut in futures:
+            fut.result()
 
 
 def _f64(a) -> np.ndarray:

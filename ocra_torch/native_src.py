@@ -6,14 +6,20 @@ analytic gradient through the geometric Jacobian; and the multi-start L-BFGS of
 ``ocra_torch.solvers.lbfgs_step`` for one problem at a time, with the restarts of
 ``lbfgs_multistart`` decided per frame. The robot is data (arrays filled by ``ocra_init``), so
 one compiled library serves every robot and loss. Kept as a Python string so that it ships
-inside the package with the Python modules.
+inside the package with the Python modules; ``ocra_eval`` evaluates blocks of configurations
+with the vectorised kernel of ``native_lanes_src``.
 """
 
-C_SOURCE = r"""
+from .native_lanes_src import C_HEADER, C_LANES
+
+C_BASE_1 = r"""
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
 
+"""
+
+C_BASE_2 = r"""
 #define MAXF 64
 #define MAXM 16
 #define MAXD 16
@@ -319,12 +325,19 @@ bad:
     return NAN;
 }
 
+"""
+
+C_BASE_3 = r"""
 /* N configurations q (N x dof) against targets (N x 13; stride 0 repeats one target);
-   terms (N x 3: eps_s, eps_o, eps_ee) may be NULL */
+   terms (N x 3: eps_s, eps_o, eps_ee) may be NULL. Blocks of LANES through eval_lanes
+   (native_lanes_src), the rest through eval_one. */
 void ocra_eval(const Robot* R, int N, const double* q, const double* tgt, int tgt_stride, double* f, double* g, double* terms) {
-    int i;
-    for (i = 0; i < N; i++)
-        f[i] = eval_one(R, q + (size_t)i * R->dof, tgt + (size_t)i * tgt_stride, g + (size_t)i * R->dof, terms ? terms + (size_t)i * 3 : 0);
+    int i = 0;
+    const size_t n = R->dof;
+    for (; i + LANES <= N; i += LANES)
+        eval_lanes(R, q + i * n, tgt + (size_t)i * tgt_stride, tgt_stride, f + i, g + i * n, terms ? terms + (size_t)i * 3 : 0);
+    for (; i < N; i++)
+        f[i] = eval_one(R, q + i * n, tgt + (size_t)i * tgt_stride, g + i * n, terms ? terms + (size_t)i * 3 : 0);
 }
 
 /* ---------------------------------------------------------------- multi-start L-BFGS */
@@ -556,3 +569,5 @@ int ocra_sweep(const Robot* R, int a, int b, int step, const double* tgt, double
 __attribute__((optimize("no-tree-vectorize"))) void ocra_peak_scalar(int n, int depth, double* x) { PEAK_BODY }
 __attribute__((optimize("O3", "tree-vectorize"))) void ocra_peak_simd(int n, int depth, double* x) { PEAK_BODY }
 """
+
+C_SOURCE = C_BASE_1 + C_HEADER + C_BASE_2 + C_LANES + C_BASE_3

@@ -48,6 +48,46 @@ def test_native_loss_terms_and_gradient_match_fused(name, chain, kind):
     np.testing.assert_allclose(gn, g.numpy(), rtol=1e-11, atol=1e-13)
 
 
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("name,chain", [("rx200", None), ("rx200", "reference"), ("panda", None), ("so101", None)])
+def test_vectorised_blocks_agree_with_the_one_configuration_kernel(name, chain, kind):
+    """Batches run in blocks through the vectorised kernel (native_lanes_src), single calls through
+    eval_one: the same values to rounding, also at the special points (exact matches, a target
+    repeated with stride 0, a zero-length human segment, NaN inputs) and for a tail block."""
+    model, cfg = load_robot(name, chain=chain)
+    lc = replace(cfg.loss, kind=kind)
+    obj = native.objective_for(model, lc)
+    n = 16 * 5 + 7  # whole blocks and a tail
+    q, t = generic(model, n, 4)
+    q_match = model.random_q(n, torch.Generator().manual_seed(9))
+    exact = fk_targets(model, q_match)
+    q, tgt = q.numpy().copy(), _tgt(t, n)
+    q[::5] = q_match.numpy()[::5]  # these lanes sit exactly on their targets
+    tgt[::5] = _tgt(exact, n)[::5]
+    tgt[3, 3:6] = tgt[3, 0:3]  # a zero-length upper arm
+    q[7, 1] = np.nan  # a bad joint value and a bad target: NaN out, in their lanes only
+    tgt[12, 8] = np.inf
+    f, g, tm = obj.evaluate(q, tgt, threads=1, terms=True)
+    for i in range(n):
+        f1, g1, t1 = obj.evaluate(q[i : i + 1], tgt[i], threads=1, terms=True)
+        if i in (7, 12):
+            assert np.isnan(f[i]) and np.isnan(g[i]).all() and np.isnan(tm[i]).all() and np.isnan(f1[0])
+            continue
+        np.testing.assert_allclose(f[i], f1[0], rtol=1e-12, atol=1e-15, err_msg=f"frame {i}")
+        np.testing.assert_allclose(tm[i], t1[0], rtol=1e-12, atol=1e-15, err_msg=f"frame {i}")
+        if i % 5 == 0:  # at an exact match the (sub)gradient is chosen by rounding (docs/parity.md)
+            assert np.isfinite(g[i]).all() and np.isfinite(g1[0]).all()
+            if kind == "exact" and chain is None:  # a smooth minimum (loss 0 there): both about 0
+                assert np.abs(g[i]).max() < 1e-6 and np.abs(g1[0]).max() < 1e-6
+            continue
+        np.testing.assert_allclose(g[i], g1[0], rtol=1e-9, atol=1e-12, err_msg=f"frame {i}")
+    f0, g0 = obj.evaluate(q[:32], tgt[0], threads=1)  # one target for every configuration
+    for i in (1, 17, 31):  # not an exact match of tgt[0]
+        f1, g1 = obj.evaluate(q[i : i + 1], tgt[0], threads=1)
+        if not np.isnan(f1[0]):
+            np.testing.assert_allclose([f0[i], *g0[i]], [f1[0], *g1[0]], rtol=1e-9, atol=1e-12)
+
+
 def test_native_general_arm_with_mimic_prismatic_and_tilted_axes(tmp_path):
     from test_kinematics import GENERAL_ARM, GENERAL_CHAIN
 
@@ -150,3 +190,22 @@ def test_peak_rates_are_positive_and_simd_is_not_slower():
     v = native.peak_rate(True, threads=1, n=1024, depth=256, repeats=2)
     assert s["gops_per_s"] > 0 and v["gops_per_s"] > 0
     assert v["gops_per_s"] > 0.5 * s["gops_per_s"]
+
+
+def test_build_without_libmvec_gives_the_same_values(tmp_path, monkeypatch):
+    """Where glibc's vector math library cannot be linked the kernels build with scalar math calls
+    (OCRA_NO_MVEC): same results."""
+    model, cfg = load_robot("panda")
+    q, t = generic(model, 40, 6)
+    q, tgt = q.numpy(), _tgt(t, 40)
+    f, g = native.NativeObjective(model, cfg.loss).evaluate(q, tgt, threads=1)
+    monkeypatch.setenv("OCRA_NATIVE_CACHE", str(tmp_path))
+    monkeypatch.setattr(native, "_VARIANTS", native._VARIANTS[1:])
+    monkeypatch.setattr(native, "_LIB", None)
+    monkeypatch.setattr(native, "_ERROR", None)
+    lib = native.library()
+    assert lib is not None and native.error() is None and native._VARIANTS[0][1] == ["-DOCRA_NO_MVEC"]
+    assert any(tmp_path.glob("native-*/ocra_native.so"))
+    f2, g2 = native.NativeObjective(model, cfg.loss).evaluate(q, tgt, threads=1)
+    np.testing.assert_allclose(f2, f, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(g2, g, rtol=1e-9, atol=1e-12)
