@@ -40,7 +40,7 @@ from .robot import RobotModel
 _LOCK = threading.Lock()
 _LIB: ctypes.CDLL | None = None
 _ERROR: str | None = None
-_FLAGS = ["-O3", "-march=native", "-fno-math-errno", "-fPIC", "-shared", "-std=c99", "-fopenmp-simd",
+_FLAGS = ["-O3", "-march=native", "-fno-math-errno", "-fPIC", "-shared", "-std=c99", "-pthread", "-fopenmp-simd",
           "-fno-builtin-sin", "-fno-builtin-cos"]  # sin and cos apart: fused into a scalar sincos they do not vectorise
 # libmvec (glibc's vector math) for the vectorised kernel; without it, the same loops with scalar math
 _VARIANTS = ((["-lmvec"], []), (["-DOCRA_NO_MVEC"], ["-DOCRA_NO_MVEC"]))
@@ -100,6 +100,8 @@ def _build() -> ctypes.CDLL:
     lib.ocra_init.argtypes = [ctypes.c_void_p, _iptr, _dptr]
     lib.ocra_eval.restype = None
     lib.ocra_eval.argtypes = [ctypes.c_void_p, ctypes.c_int, _dptr, _dptr, ctypes.c_int, _dptr, _dptr, _dptr]
+    lib.ocra_eval_mt.restype = ctypes.c_int
+    lib.ocra_eval_mt.argtypes = [ctypes.c_void_p, ctypes.c_int, _dptr, _dptr, ctypes.c_int, _dptr, _dptr, _dptr, ctypes.c_int]
     lib.ocra_lbfgs.restype = None
     lib.ocra_lbfgs.argtypes = [
         ctypes.c_void_p, ctypes.c_int, ctypes.c_int, _dptr, _dptr, _dptr, _iptr, _dptr, ctypes.c_int, _iptr, _dptr, _iptr,
@@ -265,13 +267,9 @@ class NativeObjective:
         g = np.empty((N, self.dof))
         t = np.empty((N, 3)) if terms else None
 
-        def run(a: int, b: int) -> None:
-            self._lib.ocra_eval(
-                self._robot, b - a, _d(q[a:]), _d(tgt[a:] if stride else tgt), stride, _d(f[a:]), _d(g[a:]),
-                None if t is None else _d(t[a:]),
-            )  # fmt: skip
-
-        _run_chunks(run, N, threads or torch.get_num_threads(), 512)
+        # split over threads in C (ocra_eval_mt: persistent workers), at least 512 configurations each
+        n_threads = max(1, min(threads or torch.get_num_threads(), N // 512))
+        self._lib.ocra_eval_mt(self._robot, N, _d(q), _d(tgt), stride, _d(f), _d(g), None if t is None else _d(t), n_threads)
         return (f, g, t) if terms else (f, g)
 
     def single(self) -> "SingleEval":

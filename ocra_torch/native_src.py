@@ -11,6 +11,7 @@ with the vectorised kernel of ``native_lanes_src``.
 """
 
 from .native_lanes_src import C_HEADER, C_LANES
+from .native_pool_src import C_POOL
 
 C_BASE_1 = r"""
 #include <math.h>
@@ -570,4 +571,4 @@ __attribute__((optimize("no-tree-vectorize"))) void ocra_peak_scalar(int n, int 
 __attribute__((optimize("O3", "tree-vectorize"))) void ocra_peak_simd(int n, int depth, double* x) { PEAK_BODY }
 """
 
-C_SOURCE = C_BASE_1 + C_HEADER + C_BASE_2 + C_LANES + C_BASE_3
+C_SOURCE = C_BASE_1 + C_HEADER + C_BASE_2 + C_LANES + C_BASE_3 + C_POOL

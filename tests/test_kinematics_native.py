@@ -209,3 +209,41 @@ def test_build_without_libmvec_gives_the_same_values(tmp_path, monkeypatch):
     f2, g2 = native.NativeObjective(model, cfg.loss).evaluate(q, tgt, threads=1)
     np.testing.assert_allclose(f2, f, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(g2, g, rtol=1e-9, atol=1e-12)
+
+
+def _evaluate_in_child(args):
+    model_name, q, tgt = args
+    model, cfg = load_robot(model_name)
+    return native.objective_for(model, cfg.loss).evaluate(q, tgt, threads=2)[0]
+
+
+def test_threaded_evaluation_is_exact_concurrent_and_survives_fork():
+    """ocra_eval_mt (persistent C workers): the same values as one thread, from two Python threads
+    at once, and in a forked child (whose pool starts afresh: no worker of the parent exists there)."""
+    import multiprocessing
+    import threading
+
+    model, cfg = load_robot("rx200")
+    q, t = generic(model, 3000, 7)
+    q, tgt = q.numpy(), _tgt(t, 3000)
+    obj = native.objective_for(model, cfg.loss)
+    f1, g1 = obj.evaluate(q, tgt, threads=1)
+    f2, g2 = obj.evaluate(q, tgt, threads=2)  # the workers exist from here on
+    np.testing.assert_array_equal(f2, f1)
+    np.testing.assert_array_equal(g2, g1)
+    out = {}
+
+    def call(k):
+        out[k] = obj.evaluate(q[::-1].copy() if k else q, tgt[::-1].copy() if k else tgt, threads=2)[0]
+
+    threads = [threading.Thread(target=call, args=(k,)) for k in (0, 1)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join(timeout=60)
+    np.testing.assert_array_equal(out[0], f1)
+    np.testing.assert_allclose(out[1], f1[::-1], rtol=1e-12)  # the tail (scalar) block holds other frames
+    ctx = multiprocessing.get_context("fork")
+    with ctx.Pool(1) as pool:
+        f_child = pool.apply_async(_evaluate_in_child, (("rx200", q, tgt),)).get(timeout=120)
+    np.testing.assert_array_equal(f_child, f1)
