@@ -72,6 +72,8 @@ def bench_offline(
         "sequence": replace(cfg, mode="sequence"),
         "sequence (retime)": replace(cfg, mode="sequence", sequence=replace(cfg.sequence, timing="retime")),
     }
+    if torch.device(device).type == "cpu":  # the sweeps run on the native CPU kernels
+        modes["multistart (sweeps 4)"] = replace(cfg, mode="multistart", sweeps=4)
     for name in robots:
         model, rcfg = load_robot(name, dtype=torch.float64, device=device)
         row: dict = {}
