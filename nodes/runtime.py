@@ -1,19 +1,55 @@
-"""Start, spin and stop a node the same way for every executable."""
+"""Start, spin and stop a node the same way for every executable.
+
+Signals: rclpy's own handlers shut the context down from a signal at any moment, also while a
+node is still being built; a node whose construction or shutdown then waited on the context
+could outlive the signal (seen: a camera_tracker sent SIGTERM while starting kept running).
+``run`` therefore installs its own SIGINT / SIGTERM handlers (rclpy's are off): the first signal
+asks the spin loop to stop (checked every ``SPIN_PERIOD_S``; a node still being built is shut
+down as soon as it exists) and starts a grace timer; if the process has not ended
+``exit_grace_s`` later, or on a second signal, it exits at once (``os._exit``). A node that was
+told to stop therefore always stops.
+"""
 
 from __future__ import annotations
 
+import os
+import signal
 import sys
+import threading
+import time
+
+SPIN_PERIOD_S = 0.1  # the spin loop checks for a stop request this often
+EXIT_GRACE_S = 10.0  # a clean shutdown may take this long after the first signal
 
 
-def run(node_cls, args: list[str] | None = None, **node_kwargs) -> int:
-    """``rclpy.init(args)``, spin ``node_cls(**node_kwargs)`` until Ctrl-C or shutdown, clean up.
+def _exit_after(grace_s: float, signum: int) -> None:
+    time.sleep(grace_s)
+    print(f"no clean shutdown {grace_s:g} s after signal {signum}: exiting now", file=sys.stderr, flush=True)
+    os._exit(128 + signum)
 
-    A configuration error (bad parameter, unknown robot) is printed as one line, exit code 2.
-    """
+
+def run(node_cls, args: list[str] | None = None, exit_grace_s: float = EXIT_GRACE_S, **node_kwargs) -> int:
+    """``rclpy.init(args)``, spin ``node_cls(**node_kwargs)`` until SIGINT / SIGTERM or shutdown,
+    clean up (module docstring). Returns 0, or 2 after a configuration error (bad parameter,
+    unknown robot), which is printed as one line."""
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init(args=sys.argv if args is None else args)
+    stop = threading.Event()
+    previous = {}
+
+    def on_signal(signum, _frame) -> None:
+        if stop.is_set():
+            os._exit(128 + signum)  # a second signal: leave at once
+        stop.set()
+        threading.Thread(target=_exit_after, args=(exit_grace_s, signum), name="exit-grace", daemon=True).start()
+
+    if threading.current_thread() is threading.main_thread():
+        previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+        rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
+    else:  # signals reach only the main thread: leave them to rclpy
+        rclpy.init(args=sys.argv if args is None else args)
     node = None
     try:
         try:
@@ -28,7 +64,8 @@ def run(node_cls, args: list[str] | None = None, **node_kwargs) -> int:
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         try:
-            executor.spin()
+            while not stop.is_set() and rclpy.ok():
+                executor.spin_once(timeout_sec=SPIN_PERIOD_S)
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
         return 0
@@ -38,3 +75,5 @@ def run(node_cls, args: list[str] | None = None, **node_kwargs) -> int:
                 node.shutdown()
             node.destroy_node()
         rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)

@@ -211,16 +211,13 @@ def test_build_without_libmvec_gives_the_same_values(tmp_path, monkeypatch):
     np.testing.assert_allclose(g2, g, rtol=1e-9, atol=1e-12)
 
 
-def _evaluate_in_child(args):
-    model_name, q, tgt = args
-    model, cfg = load_robot(model_name)
-    return native.objective_for(model, cfg.loss).evaluate(q, tgt, threads=2)[0]
-
-
+@pytest.mark.filterwarnings("ignore:os.fork")  # the child runs only the C kernels (no JAX, no torch threads)
 def test_threaded_evaluation_is_exact_concurrent_and_survives_fork():
     """ocra_eval_mt (persistent C workers): the same values as one thread, from two Python threads
     at once, and in a forked child (whose pool starts afresh: no worker of the parent exists there)."""
-    import multiprocessing
+    import os
+    import select
+    import signal
     import threading
 
     model, cfg = load_robot("rx200")
@@ -243,7 +240,24 @@ def test_threaded_evaluation_is_exact_concurrent_and_survives_fork():
         th.join(timeout=60)
     np.testing.assert_array_equal(out[0], f1)
     np.testing.assert_allclose(out[1], f1[::-1], rtol=1e-12)  # the tail (scalar) block holds other frames
-    ctx = multiprocessing.get_context("fork")
-    with ctx.Pool(1) as pool:
-        f_child = pool.apply_async(_evaluate_in_child, (("rx200", q, tgt),)).get(timeout=120)
-    np.testing.assert_array_equal(f_child, f1)
+    read_fd, write_fd = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: only the native kernels, then leave at once
+        try:
+            os.write(write_fd, obj.evaluate(q, tgt, threads=2)[0].tobytes())
+        finally:
+            os._exit(0)
+    os.close(write_fd)
+    ready, _, _ = select.select([read_fd], [], [], 60.0)
+    data = b""
+    while ready:
+        chunk = os.read(read_fd, 1 << 16)
+        if not chunk:
+            break
+        data += chunk
+    os.close(read_fd)
+    if not ready:
+        os.kill(pid, signal.SIGKILL)
+    os.waitpid(pid, 0)
+    assert ready, "the forked child's threaded evaluation did not finish within 60 s"
+    np.testing.assert_array_equal(np.frombuffer(data, dtype=np.float64), f1)
