@@ -1,4 +1,5 @@
-"""Action clients for the hardware node, usable from the solver thread.
+"""Action clients for the hardware node, usable from the solver thread (their rclpy calls run on
+the executor thread, :class:`ExecutorCall`).
 
 control_msgs (FollowJointTrajectory, GripperCommand) is not on PyPI: on a ROS 2 machine it
 comes with ``ros-jazzy-control-msgs``; in a pip-only install it is missing and
@@ -10,6 +11,7 @@ action, which is how the tests drive it against a real rclpy action server.
 from __future__ import annotations
 
 import threading
+import time
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
@@ -84,21 +86,84 @@ def gripper_command_spec() -> ActionSpec:
     )
 
 
-def _wait(future, timeout_s: float) -> bool:
-    done = threading.Event()
+class ExecutorCall:
+    """Run a function on the node's executor thread and wait for its value.
+
+    rclpy's ActionClient is not thread-safe: ``send_goal_async`` sends the request and only then
+    registers it, so a response that the executor thread processes in between is dropped
+    ("Ignoring unexpected goal response") and the goal looks unanswered (seen in CI: a rejection
+    read as "no answer in 2 s"); ``get_result_async`` has the same window. Calls from the solver
+    thread therefore go through a guard condition to the executor thread. A call that is not run
+    within its timeout is cancelled: it never runs later (no late goal is sent to a robot).
+    """
+
+    def __init__(self, node) -> None:
+        self._lock = threading.Lock()
+        self._jobs: list = []
+        self._gc = node.create_guard_condition(self._run_jobs)
+
+    def __call__(self, fn: Callable[[], Any], timeout_s: float) -> Any:
+        job = {"fn": fn, "started": False, "cancelled": False, "finished": threading.Event()}
+        with self._lock:
+            self._jobs.append(job)
+        self._gc.trigger()
+        if not job["finished"].wait(timeout_s):
+            with self._lock:
+                if not job["started"]:
+                    job["cancelled"] = True
+                    raise TimeoutError(f"the executor did not run the call within {timeout_s} s")
+            job["finished"].wait()  # running on the executor thread right now: it ends soon
+        if "error" in job:
+            raise job["error"]
+        return job["value"]
+
+    def _run_jobs(self) -> None:
+        while True:
+            with self._lock:
+                if not self._jobs:
+                    return
+                job = self._jobs.pop(0)
+                if job["cancelled"]:
+                    continue
+                job["started"] = True
+            try:
+                job["value"] = job["fn"]()
+            except Exception as exc:  # handed to the caller
+                job["error"] = exc
+            finally:
+                job["finished"].set()
+
+
+def _registered(future, done: threading.Event):
+    """``future`` with ``done`` set when it completes (on the executor thread)."""
     future.add_done_callback(lambda _f: done.set())
-    return done.wait(timeout_s) or future.done()
+    return future
 
 
 class GoalClient:
-    """One action client. ``send``/``wait_result`` block the calling (non-executor) thread."""
+    """One action client. ``send``/``wait_result`` block the calling (non-executor) thread; the
+    rclpy calls themselves run on the executor thread (:class:`ExecutorCall`)."""
 
     def __init__(self, node, spec: ActionSpec, name: str) -> None:
         from rclpy.action import ActionClient
 
         self.node, self.spec, self.name = node, spec, name
         self.client = ActionClient(node, spec.action_type, name)
+        self._call = ExecutorCall(node)
         self.accepted = self.rejected = self.succeeded = self.failed = 0
+
+    def _start(self, make_future, timeout_s: float):
+        """Run ``make_future()`` (an rclpy call returning a future) on the executor thread; the
+        future once done within ``timeout_s``, else None."""
+        t0 = time.monotonic()
+        done = threading.Event()
+        try:
+            future = self._call(lambda: _registered(make_future(), done), timeout_s)
+        except TimeoutError:
+            return None
+        if not done.wait(max(0.0, timeout_s - (time.monotonic() - t0))) and not future.done():
+            return None
+        return future
 
     def ready(self) -> bool:
         return self.client.server_is_ready()
@@ -108,8 +173,8 @@ class GoalClient:
 
     def send(self, goal, timeout_s: float = 2.0):
         """The accepted goal's handle, or None (rejected, or no answer in ``timeout_s``)."""
-        future = self.client.send_goal_async(goal)
-        if not _wait(future, timeout_s):
+        future = self._start(lambda: self.client.send_goal_async(goal), timeout_s)
+        if future is None:
             self.node.get_logger().warn(f"{self.name}: no answer to the goal in {timeout_s} s")
             return None
         handle = future.result()
@@ -122,8 +187,8 @@ class GoalClient:
 
     def wait_result(self, handle, timeout_s: float) -> bool:
         """Wait for the goal to finish; True when it succeeded. A failure is logged."""
-        future = handle.get_result_async()
-        if not _wait(future, timeout_s):
+        future = self._start(handle.get_result_async, timeout_s)
+        if future is None:
             self.failed += 1
             self.node.get_logger().warn(f"{self.name}: no result within {timeout_s:.1f} s")
             return False

@@ -284,6 +284,8 @@ def test_rejected_and_aborted_goals_are_survived(run):
     n = len(run["arm_built"])
     assert n > max(REJECT | ABORT) + 2, "the node stopped sending after a rejection or abort"
     assert "goal rejected" in run["log"] and "aborted" in run["log"]
+    # the client calls run on the executor thread: no response lost to rclpy's send/register race
+    assert "unexpected goal response" not in run["log"]
     assert run["arm_client"]["rejected"] == len(REJECT)
     # only accepted goals are published as commands
     assert run["arm_client"]["accepted"] == len(run["cmd"]) == n - len(REJECT)

@@ -55,7 +55,46 @@ CASES = {
 }
 
 
+def executor_call_checks() -> dict:
+    """nodes.actions.ExecutorCall in this process: a call runs on the executor thread, an error
+    reaches the caller, and a call the executor did not start in time never runs later."""
+    import threading
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    from ocra_torch.nodes.actions import ExecutorCall
+
+    rclpy.init()
+    node = Node("executor_call_probe")
+    call = ExecutorCall(node)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    out = {}
+    ran = []
+    try:
+        call(lambda: ran.append("late"), 0.3)  # nothing spins: times out
+    except TimeoutError:
+        out["timeout"] = True
+    executor.spin_once(timeout_sec=0.5)  # the executor runs now: the cancelled call must not
+    out["cancelled_ran"] = bool(ran)
+    spin = threading.Thread(target=executor.spin, daemon=True)
+    spin.start()
+    out["thread_is_executor"] = call(lambda: threading.current_thread() is spin, 5.0)
+    try:
+        call(lambda: 1 / 0, 5.0)
+    except ZeroDivisionError:
+        out["error_passed"] = True
+    executor.shutdown()
+    spin.join(5.0)
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return out
+
+
 def driver(out_path: str) -> None:
+    checks = executor_call_checks()
     script = Path(out_path).with_suffix(".node.py")
     script.write_text(NODE_SCRIPT)
     procs = {}
@@ -83,6 +122,7 @@ def driver(out_path: str) -> None:
             out, _ = proc.communicate()
             code = None
         rec[case] = {"code": code, "after_signal_s": time.monotonic() - sent[case], "out": out}
+    rec["executor_call"] = checks
     Path(out_path).write_text(json.dumps(rec))
 
 
@@ -115,6 +155,10 @@ def test_a_hung_shutdown_ends_after_the_grace_period_and_a_second_signal_at_once
     twice = runs["second_signal"]
     assert twice["code"] == 128 + signal.SIGINT, twice
     assert twice["after_signal_s"] < 15.0, twice  # grace 30 s: the second signal ended it
+
+
+def test_executor_call_runs_on_the_executor_and_never_late(runs):
+    assert runs["executor_call"] == {"timeout": True, "cancelled_ran": False, "thread_is_executor": True, "error_passed": True}
 
 
 if __name__ == "__main__" and "--driver" in sys.argv:
