@@ -23,13 +23,13 @@ double pow(double, double) __attribute__((simd("notinbranch")));
 #endif
 """
 
-C_LANES = r"""
-#define LANES 16
+_TEMPLATE = r"""
+#define LANES @W@
 #define LL _Pragma("omp simd") for (l = 0; l < LANES; l++)
 
 /* soft minimum over n distances d[i][l] (dinv: their inverses, 0 where d = 0) and its weights
    w[i][l] = dcd/dd (softmin() per lane) */
-static void softmin_lanes(const Robot* R, double d[][LANES], double dinv[][LANES], int n, double w[][LANES], double* cd) {
+static void softmin_lanes@W@(const Robot* R, double d[][LANES], double dinv[][LANES], int n, double w[][LANES], double* cd) {
     int i, l;
     double lo[LANES], s[LANES];
     LL lo[l] = d[0][l];
@@ -69,7 +69,7 @@ static void softmin_lanes(const Robot* R, double d[][LANES], double dinv[][LANES
 
 /* distance of points p to segments a + t u (seg() per lane); a, u, uu = |u|^2 and its inverse
    per lane; out: d, 1/d (0 where d = 0), t and the unit normal */
-static void seg_lanes(const double p[3][LANES], const double a[3][LANES], const double u[3][LANES], const double* uu,
+static void seg_lanes@W@(const double p[3][LANES], const double a[3][LANES], const double u[3][LANES], const double* uu,
                       const double* inv_uu, double* d, double* dinv, double* t, double nh[3][LANES]) {
     int l;
     LL {
@@ -87,7 +87,7 @@ static void seg_lanes(const double p[3][LANES], const double a[3][LANES], const 
 
 /* LANES configurations: q (LANES x dof), tgt (LANES x 13, stride ts), f (LANES), g (LANES x dof),
    terms (LANES x 3) or NULL */
-static void eval_lanes(const Robot* R, const double* q, const double* tgt, int ts, double* f, double* g, double* terms) {
+static void eval_lanes@W@(const Robot* R, const double* q, const double* tgt, int ts, double* f, double* g, double* terms) {
     int i, j, c, k, kf, l;
     const int m = R->m, dof = R->dof, ns = R->m - 1;
     double Q[MAXD][LANES], th[MAXD][LANES], T[13][LANES], bad[LANES];
@@ -178,9 +178,9 @@ static void eval_lanes(const Robot* R, const double* q, const double* tgt, int t
     for (pi = 0; pi < 2; pi++) {
         double pt_[3][LANES];
         for (c = 0; c < 3; c++) LL pt_[c][l] = T[3 + 3 * pi + c][l];
-        for (i = 0; i < ns; i++) seg_lanes((const double(*)[LANES])pt_, (const double(*)[LANES])segA[i], (const double(*)[LANES])segU[i],
+        for (i = 0; i < ns; i++) seg_lanes@W@((const double(*)[LANES])pt_, (const double(*)[LANES])segA[i], (const double(*)[LANES])segU[i],
                                            segUU[i], segIUU[i], dA[pi][i], iA[pi][i], tA[pi][i], nA[pi][i]);
-        softmin_lanes(R, dA[pi], iA[pi], ns, wA[pi], cds[pi]);
+        softmin_lanes@W@(R, dA[pi], iA[pi], ns, wA[pi], cds[pi]);
     }
     {
         double hA[2][3][LANES], hU[2][3][LANES], hUU[2][LANES], hIUU[2][LANES];
@@ -193,9 +193,9 @@ static void eval_lanes(const Robot* R, const double* q, const double* tgt, int t
             hIUU[i][l] = 1.0 / hUU[i][l];
         }
         for (j = 0; j < m; j++) {
-            for (i = 0; i < 2; i++) seg_lanes((const double(*)[LANES])P[j], (const double(*)[LANES])hA[i], (const double(*)[LANES])hU[i],
+            for (i = 0; i < 2; i++) seg_lanes@W@((const double(*)[LANES])P[j], (const double(*)[LANES])hA[i], (const double(*)[LANES])hU[i],
                                               hUU[i], hIUU[i], dB[j][i], iB[j][i], tB, nB[j][i]);
-            softmin_lanes(R, dB[j], iB[j], 2, wB[j], cds[2 + j]);
+            softmin_lanes@W@(R, dB[j], iB[j], 2, wB[j], cds[2 + j]);
         }
     }
     const int ncd = m + 2;
@@ -322,4 +322,10 @@ static void eval_lanes(const Robot* R, const double* q, const double* tgt, int t
         terms[3 * l + 2] = bad[l] != 0.0 ? NAN : eps_ee[l];
     }
 }
+#undef LL
+#undef LANES
 """
+
+# Blocks of 16 for batched evaluation (the fastest here, 8 and 32 slower); blocks of 8 for the
+# multi-start L-BFGS, whose K = 8 starts of a frame are evaluated together.
+C_LANES = _TEMPLATE.replace("@W@", "16") + _TEMPLATE.replace("@W@", "8") + "\n#define LANES 16\n"

@@ -4,7 +4,8 @@ The maths is ``ocra_torch.scalar_loss`` line for line (module docstrings of kine
 loss_grad and scalar_loss): the aligned chain product, the loss terms in the same order, the
 analytic gradient through the geometric Jacobian; and the multi-start L-BFGS of
 ``ocra_torch.solvers.lbfgs_step`` for one problem at a time, with the restarts of
-``lbfgs_multistart`` decided per frame. The robot is data (arrays filled by ``ocra_init``), so
+``lbfgs_multistart`` decided per frame, each iteration's trial points of a frame's K starts
+evaluated together by the vectorised kernel (``eval_z_batch``). The robot is data (arrays filled by ``ocra_init``), so
 one compiled library serves every robot and loss. Kept as a Python string so that it ships
 inside the package with the Python modules; ``ocra_eval`` evaluates blocks of configurations
 with the vectorised kernel of ``native_lanes_src``.
@@ -336,7 +337,7 @@ void ocra_eval(const Robot* R, int N, const double* q, const double* tgt, int tg
     int i = 0;
     const size_t n = R->dof;
     for (; i + LANES <= N; i += LANES)
-        eval_lanes(R, q + i * n, tgt + (size_t)i * tgt_stride, tgt_stride, f + i, g + i * n, terms ? terms + (size_t)i * 3 : 0);
+        eval_lanes16(R, q + i * n, tgt + (size_t)i * tgt_stride, tgt_stride, f + i, g + i * n, terms ? terms + (size_t)i * 3 : 0);
     for (; i < N; i++)
         f[i] = eval_one(R, q + i * n, tgt + (size_t)i * tgt_stride, g + i * n, terms ? terms + (size_t)i * 3 : 0);
 }
@@ -349,6 +350,39 @@ static double eval_z(const Robot* R, const double* z, const double* tgt, double*
     f = eval_one(R, q, tgt, gq, 0);
     for (j = 0; j < R->dof; j++) gz[j] = R->bounded[j] ? (gq[j] * R->r[j]) * cos(z[j]) : gq[j];
     return f;
+}
+
+/* eval_z of the points Z[idx[i]] (i < cnt), into F[idx[i]] and G[idx[i]]: blocks of LANES
+   through eval_lanes (a partial block padded with its last point), a few points one by one. */
+#define BATCH_MIN 4
+static void eval_z_batch(const Robot* R, int cnt, const int* idx, const double* Z, const double* tgt, double* F, double* G) {
+    const int n = R->dof;
+    int b0, l, j;
+    if (cnt < BATCH_MIN) {
+        for (b0 = 0; b0 < cnt; b0++) F[idx[b0]] = eval_z(R, Z + (size_t)idx[b0] * n, tgt, G + (size_t)idx[b0] * n);
+        return;
+    }
+    for (b0 = 0; b0 < cnt; b0 += LANES) {
+        double Qb[LANES * MAXD], Gb[LANES * MAXD], Fb[LANES], zl[MAXD][LANES], sz[MAXD][LANES], cz[MAXD][LANES];
+        const int nb = cnt - b0 < LANES ? cnt - b0 : LANES, width = nb <= 8 ? 8 : LANES;
+        for (l = 0; l < LANES; l++) {
+            const double* zz = Z + (size_t)idx[b0 + (l < nb ? l : nb - 1)] * n;
+            for (j = 0; j < n; j++) zl[j][l] = zz[j];
+        }
+        for (j = 0; j < n; j++) {  /* the sine variables' sin and cos, vectorised */
+            _Pragma("omp simd") for (l = 0; l < LANES; l++) sz[j][l] = sin(zl[j][l]);
+            _Pragma("omp simd") for (l = 0; l < LANES; l++) cz[j][l] = cos(zl[j][l]);
+        }
+        for (l = 0; l < width; l++)
+            for (j = 0; j < n; j++) Qb[l * n + j] = R->bounded[j] ? R->c[j] + R->r[j] * sz[j][l] : zl[j][l];
+        if (width == 8) eval_lanes8(R, Qb, tgt, 0, Fb, Gb, 0);
+        else eval_lanes16(R, Qb, tgt, 0, Fb, Gb, 0);
+        for (l = 0; l < nb; l++) {
+            const int s = idx[b0 + l];
+            F[s] = Fb[l];
+            for (j = 0; j < n; j++) G[(size_t)s * n + j] = R->bounded[j] ? (Gb[l * n + j] * R->r[j]) * cz[j][l] : Gb[l * n + j];
+        }
+    }
 }
 
 static double initial_gamma(double f, const double* g, int n, double initial_step) {
@@ -380,7 +414,12 @@ static int lbfgs_frame(const Robot* R, const LbfgsParams* P, int K, const double
     double* fmark = calloc(K, sizeof(double));
     int* head = calloc(K, sizeof(int));
     int* active = calloc(K, sizeof(int));
-    double qv[MAXD], rr[MAXD], d[MAXD], zt[MAXD], gt[MAXD], a[64];
+    double* ZT = calloc((size_t)K * n, sizeof(double));  /* this iteration's trial points, */
+    double* GT = calloc((size_t)K * n, sizeof(double));  /* their gradients, */
+    double* FT = calloc(K, sizeof(double));              /* losses */
+    double* GD = calloc(K, sizeof(double));              /* and directional derivatives */
+    int* idx = calloc(K, sizeof(int));
+    double qv[MAXD], rr[MAXD], d[MAXD], a[64];
     for (s = 0; s < K; s++) {
         f[s] = eval_z(R, z + s * n, tgt, g + s * n);
         gam[s] = initial_gamma(f[s], g + s * n, n, P->initial_step);
@@ -391,13 +430,16 @@ static int lbfgs_frame(const Robot* R, const LbfgsParams* P, int K, const double
     }
     for (it = 1; it <= P->max_iter; it++) {
         iters = it;
+        /* A: every active start's direction and trial point. An inactive start (stopped) changes
+           nothing that matters again: only a restart revives it, and that resets its curvature
+           memory and step; so it is skipped here and in C. */
         for (s = 0; s < K; s++) {
+            if (!active[s]) continue;
             double *zs = z + s * n, *gs = g + s * n, *Ss = S + (size_t)s * M * n, *Ys = Y + (size_t)s * M * n, *rs = rho + s * M;
-            double gd, ft, sy, ss, yy, fs = f[s];
-            int accept, pair, small_gain, stuck, at_floor, anyrho;
+            double gd, *zt = ZT + (size_t)s * n;
             for (j = 0; j < n; j++) qv[j] = gs[j];
             for (k = 0; k < M; k++) {
-                int i = ((head[s] - k) % M + M) % M;
+                int i = head[s] - k < 0 ? head[s] - k + M : head[s] - k;  /* (head - k) mod M, 0 <= k < M */
                 double dot = 0.0;
                 for (j = 0; j < n; j++) dot += Ss[i * n + j] * qv[j];
                 a[k] = rs[i] * dot;
@@ -405,7 +447,7 @@ static int lbfgs_frame(const Robot* R, const LbfgsParams* P, int K, const double
             }
             for (j = 0; j < n; j++) rr[j] = gam[s] * qv[j];
             for (k = M - 1; k >= 0; k--) {
-                int i = ((head[s] - k) % M + M) % M;
+                int i = head[s] - k < 0 ? head[s] - k + M : head[s] - k;  /* (head - k) mod M, 0 <= k < M */
                 double dot = 0.0, bi;
                 for (j = 0; j < n; j++) dot += Ys[i * n + j] * rr[j];
                 bi = rs[i] * dot;
@@ -417,9 +459,21 @@ static int lbfgs_frame(const Robot* R, const LbfgsParams* P, int K, const double
             for (j = 0; j < n; j++) zt[j] = zs[j] + alp[s] * d[j];
             gd = 0.0;
             for (j = 0; j < n; j++) gd += gs[j] * (zt[j] - zs[j]);
-            gd /= alp[s];
-            if (active[s]) ft = eval_z(R, zt, tgt, gt);
-            else { ft = NAN; for (j = 0; j < n; j++) gt[j] = NAN; }  /* inactive problems change nothing */
+            GD[s] = gd / alp[s];
+        }
+        /* B: the active starts' trial points evaluated together (inactive ones change nothing) */
+        {
+            int na = 0;
+            for (s = 0; s < K; s++) if (active[s]) idx[na++] = s;
+            eval_z_batch(R, na, idx, ZT, tgt, FT, GT);
+        }
+        /* C: accept or shrink, curvature pair, convergence: each start on its own */
+        for (s = 0; s < K; s++) {
+            if (!active[s]) continue;
+            double *zs = z + s * n, *gs = g + s * n, *Ss = S + (size_t)s * M * n, *Ys = Y + (size_t)s * M * n, *rs = rho + s * M;
+            double *zt = ZT + (size_t)s * n, *gt = GT + (size_t)s * n;
+            double gd = GD[s], ft = FT[s], sy, ss, yy, fs = f[s];
+            int accept, pair, small_gain, stuck, at_floor, anyrho;
             accept = active[s] && isfinite(ft) && (ft <= fs + P->c1 * alp[s] * gd);
             if (accept) for (j = 0; j < n; j++) if (!isfinite(gt[j])) { accept = 0; break; }
             sy = ss = yy = 0.0;
@@ -486,6 +540,7 @@ static int lbfgs_frame(const Robot* R, const LbfgsParams* P, int K, const double
         if (idle) break;
     }
     free(g); free(S); free(Y); free(rho); free(gam); free(alp); free(fmark); free(head); free(active);
+    free(ZT); free(GT); free(FT); free(GD); free(idx);
     return iters;
 }
 
