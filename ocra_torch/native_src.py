@@ -420,8 +420,9 @@ static int lbfgs_frame(const Robot* R, const LbfgsParams* P, int K, const double
     double* GD = calloc(K, sizeof(double));              /* and directional derivatives */
     int* idx = calloc(K, sizeof(int));
     double qv[MAXD], rr[MAXD], d[MAXD], a[64];
+    for (s = 0; s < K; s++) idx[s] = s;
+    eval_z_batch(R, K, idx, z, tgt, f, g);  /* every start, together */
     for (s = 0; s < K; s++) {
-        f[s] = eval_z(R, z + s * n, tgt, g + s * n);
         gam[s] = initial_gamma(f[s], g + s * n, n, P->initial_step);
         alp[s] = 1.0;
         active[s] = isfinite(f[s]);
@@ -499,7 +500,7 @@ static int lbfgs_frame(const Robot* R, const LbfgsParams* P, int K, const double
             }
             stuck = alp[s] < 1e-10;
             anyrho = 0;
-            for (k = 0; k < M; k++) if (rs[k] != 0.0) anyrho = 1;
+            if (stuck) for (k = 0; k < M; k++) if (rs[k] != 0.0) anyrho = 1;
             at_floor = stuck && !anyrho;
             if (stuck) {
                 for (k = 0; k < M; k++) rs[k] = 0.0;
@@ -520,6 +521,7 @@ static int lbfgs_frame(const Robot* R, const LbfgsParams* P, int K, const double
             double fb = INFINITY;
             int any_redo = 0;
             for (s = 0; s < K; s++) if (f[s] < fb) fb = f[s];
+            int nr = 0, r;
             for (s = 0; s < K; s++) {
                 int worse = f[s] > fb + 1e-12 + 1e-6 * fabs(fb);
                 int stalled = (fmark[s] - f[s]) <= P->restart_progress * fabs(fmark[s]);
@@ -527,7 +529,11 @@ static int lbfgs_frame(const Robot* R, const LbfgsParams* P, int K, const double
                 if (!redo) continue;
                 any_redo = 1;
                 memcpy(z + s * n, zr + used * zr_stride + (size_t)s * n, sizeof(double) * n);
-                f[s] = eval_z(R, z + s * n, tgt, g + s * n);
+                idx[nr++] = s;
+            }
+            eval_z_batch(R, nr, idx, z, tgt, f, g);  /* the new starts, together */
+            for (r = 0; r < nr; r++) {
+                s = idx[r];
                 for (k = 0; k < M; k++) rho[s * M + k] = 0.0;
                 gam[s] = initial_gamma(f[s], g + s * n, n, P->initial_step);
                 alp[s] = 1.0;
