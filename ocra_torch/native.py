@@ -306,12 +306,11 @@ class NativeObjective:
 
     def sweep(
         self, tgt: np.ndarray, z: np.ndarray, f: np.ndarray, cfg, max_passes: int = 4, min_passes: int = 2,
-        settle_fraction: float = 0.02, threads: int | None = None, predecessor_only: bool = False, skip_within: float = 0.0,
+        settle_fraction: float = 0.02, threads: int | None = None, predecessor_only: bool = False,
     ) -> list[int]:  # fmt: skip
         """Propagate solutions along a sequence, in place: sweeps (forward, backward, ...) in which
         each frame is re-solved from its own best ``z`` (T, dof) and its predecessor's, keeping the
-        lower loss ``f`` (T,); with ``predecessor_only`` from its predecessor's alone, and only
-        where that lies farther than ``skip_within`` (max |dz|) from its own. After
+        lower loss ``f`` (T,); with ``predecessor_only`` from its predecessor's alone. After
         ``min_passes``, stop once fewer than ``settle_fraction`` of the frames took their
         predecessor's basin (``predecessor_only``: improved) in a sweep (at most ``max_passes``).
         The sequence is cut into one piece per thread (sweeps do not cross the cuts). Returns, per
@@ -320,7 +319,6 @@ class NativeObjective:
         T = z.shape[0]
         ip, dp = lbfgs_params(cfg)
         ip = np.append(ip, np.int32(predecessor_only))
-        dp = np.append(dp, skip_within)
         improved_per_pass: list[int] = []
         for p in range(max_passes):
             step = 1 if p % 2 == 0 else -1

@@ -573,12 +573,11 @@ void ocra_lbfgs(const Robot* R, int B, int K, const double* tgt, double* z, doub
    and keeps the better result. z (T x n) and f (T) in/out; tgt (T x 13). Returns the number of
    frames where the predecessor's start won by more than 1e-12 + 1e-6 |f| over the frame's own
    (a basin carried over from the neighbour, not further polish of the frame's own).
-   ip[4] = 1 (predecessor only): frame k is solved from its predecessor's z alone, and only where
-   that lies farther than dp[7] (max |dz|) from its own; its own solution is kept otherwise. */
+   ip[4] = 1 (predecessor only): frame k is solved from its predecessor's z alone (unless that
+   equals its own), and keeps the better of its old and new results. */
 int ocra_sweep(const Robot* R, int a, int b, int step, const double* tgt, double* z, double* f, const int* ip, const double* dp) {
     LbfgsParams P;
     const int n = R->dof, pred_only = ip[4];
-    const double skip_within = dp[7];
     int k, j, dummy = 0, improved = 0;
     double zz[2 * MAXD], ff[2], f0;
     P.max_iter = ip[0]; P.M = ip[1]; P.check_every = ip[2]; P.n_restarts = 0;
@@ -593,7 +592,7 @@ int ocra_sweep(const Robot* R, int a, int b, int step, const double* tgt, double
                 double d = fabs(z[(size_t)k * n + j] - z[(size_t)prev * n + j]);
                 if (d > dmax) dmax = d;
             }
-            if (!(dmax > skip_within) && isfinite(f[k])) continue;
+            if (dmax == 0.0 && isfinite(f[k])) continue;  /* the same start: nothing new */
             for (j = 0; j < n; j++) zz[j] = z[(size_t)prev * n + j];
             lbfgs_frame(R, &P, 1, tgt + (size_t)k * 13, zz, ff, &dummy, zz, 0);
             if (isfinite(ff[0]) && (!isfinite(f[k]) || ff[0] < f[k] - 1e-12 - 1e-6 * fabs(f[k]))) {
