@@ -213,6 +213,13 @@ def objective_for(model: RobotModel, cfg: LossConfig) -> "NativeObjective":
     return obj
 
 
+def target_array(target) -> np.ndarray:
+    """A ``HumanFrames`` of any batch shape as the kernels' targets ``(..., 13)``, float64 on the
+    CPU: shoulder, elbow, hand (m), hand quaternion x y z w."""
+    fields = (target.p_shoulder_m, target.p_elbow_m, target.p_hand_m, target.quat_hand_xyzw)
+    return torch.cat([a.detach().to("cpu", torch.float64) for a in fields], dim=-1).numpy()
+
+
 def lbfgs_params(cfg, n_restarts: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """An ``LbfgsConfig`` as the kernels' parameter arrays ``(ip, dp)``."""
     ip = np.array([cfg.max_iter, cfg.history, cfg.check_every, n_restarts], dtype=np.int32)

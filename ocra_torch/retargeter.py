@@ -159,8 +159,7 @@ class Retargeter:
         """Loss, eps_s, eps_o, eps_ee at ``q_rad``: one native evaluation where the kernels
         are built (a few microseconds), else the tensor loss (about a millisecond at B = 1)."""
         if native.available():
-            fields = (target.p_shoulder_m, target.p_elbow_m, target.p_hand_m, target.quat_hand_xyzw)
-            tgt = np.concatenate([a.numpy().reshape(-1) for a in fields])
+            tgt = native.target_array(target)
             f, _, t = native.objective_for(self._model64, self.loss_cfg).evaluate(q_rad[None], tgt, threads=1, terms=True)
             return float(f[0]), float(t[0, 0]), float(t[0, 1]), float(t[0, 2])
         with torch.no_grad():

@@ -227,8 +227,7 @@ def _native_multistart(model, target, loss, cfg, q0, rp, gen, restart_at, return
     z_restarts = None
     if restart_at:
         z_restarts = rp.z(model.random_q(B * K * len(restart_at), gen), START_MARGIN).view(len(restart_at), B, K, n)
-    fields = (target.p_shoulder_m, target.p_elbow_m, target.p_hand_m, target.quat_hand_xyzw)
-    tgt = torch.cat(fields, dim=-1).numpy()  # (B, 13)
+    tgt = native.target_array(target)  # (B, 13)
     z, _, it = obj.lbfgs(tgt, z0.numpy(), restart_at, None if z_restarts is None else z_restarts.numpy(), cfg)
     q_all = model.clamp(rp.q(torch.from_numpy(z)))
     f, _, t = obj.evaluate(q_all.reshape(B * K, n).numpy(), np.repeat(tgt, K, axis=0), terms=True)
@@ -271,8 +270,7 @@ def sweep_refine(
     obj = native.objective_for(model, loss)
     rp = Reparam(model)
     target = target.to(dtype=model.dtype, device=model.device)
-    fields = (target.p_shoulder_m, target.p_elbow_m, target.p_hand_m, target.quat_hand_xyzw)
-    tgt = torch.cat(fields, dim=-1).numpy()
+    tgt = native.target_array(target)
     z = np.ascontiguousarray(rp.z(result.q_rad).numpy())
     f = np.ascontiguousarray(result.terms.total.numpy(), dtype=np.float64).copy()
     if starts not in ("predecessor", "both"):

@@ -72,8 +72,7 @@ class WarmLbfgs:
             q = res.q_rad[0].detach().to("cpu", torch.float64).numpy()
             f = float(res.terms.total[0])
             return WarmResult(q, f, math.isfinite(f) and bool(np.isfinite(q).all()), res.iterations, self.backend)
-        fields = (target.p_shoulder_m, target.p_elbow_m, target.p_hand_m, target.quat_hand_xyzw)
-        self._kernel.set_target(np.concatenate([a.detach().to("cpu", torch.float64).numpy().reshape(-1) for a in fields]))
+        self._kernel.set_target(native.target_array(target))
         q0 = np.asarray(q0_rad, dtype=np.float64)
         b, c, r = self._b, self._c, self._r
         u = np.clip((q0 - c) / r, -1.0 + START_MARGIN, 1.0 - START_MARGIN)
