@@ -1,4 +1,4 @@
-"""Forward kinematics of a serial chain as a fused, batched chain product, with its geometric Jacobian.
+"""Forward kinematics of a serial chain as a batched chain product: the one torch FK.
 
 The chain is the list of frames a :class:`~ocra_torch.robot.RobotModel` keeps on the root -> EE
 path: frame 0 is the root, frame k has the fixed transform ``F_k = (R_F, p_F)`` from frame k-1
@@ -17,16 +17,16 @@ so each joint costs one product with a constant 3x3 matrix and a mix of two colu
 ``cos theta, sin theta``; the world axis of joint k is the third column of ``Rt_k`` and the
 link rotation is ``R_k = Rt_k C_k^T``.
 
-**Geometric Jacobian.** A point ``p`` rigidly attached at or below joint i moves with
-``dp/dtheta_i = w_i x (p - o_i)`` (revolute; ``w_i`` world axis, ``o_i`` joint origin) or
-``w_i`` (prismatic), and a link rotation below it with ``dR/dtheta_i = [w_i]x R`` (revolute)
-or 0. For a scalar ``L(p_1..p_m, R_ee)`` with ``g_j = dL/dp_j`` and a rotation gradient
-``rho`` (``dL = rho . delta`` for a world rotation ``R_ee <- exp([delta]x) R_ee``):
+The gradient is autograd's, through these plain tensor operations (``ocra_torch.objective``);
+the native C kernel (``ocra_torch.native``) evaluates the same chain product with its own
+hand-written gradient and is tested against autograd here.
 
-    dL/dtheta_i = w_i . ( sum_{j below i} (p_j - o_i) x g_j + rho )        (revolute)
-                = w_i . sum_{j below i} g_j                                 (prismatic)
-
-and ``theta = A q + b`` (mimic and held joints) gives ``dL/dq = A^T dL/dtheta``.
+**Why not pytorch-kinematics' FK.** pytorch-kinematics parses the URDF (``ocra_torch.urdf``),
+but its FK keeps joint origins in float32 (1e-7 m off in float64, where parity needs 1e-10)
+and, measured with ``python bench/pk_fk.py`` (float64, one thread, 2-core x86 VM), is slower
+at the batch sizes that matter: FK + autograd gradient of every path link 2.6x (rx200) and
+4x (panda) slower at B=1024, 13x / 10x at B=8192; 0.9x / 0.7x at B=1 (the live path runs the
+native kernel there). ``tests/test_kinematics_pk.py`` checks this chain against it.
 """
 
 from __future__ import annotations
@@ -115,23 +115,17 @@ class ChainSpec:
         """Frame index of each theta entry."""
         return tuple(k for k in range(len(self.kind)) if self.kind[k] != FIXED)
 
-    def below(self, frames: Sequence[int]) -> np.ndarray:
-        """``(n_theta, len(frames))`` 1.0 where the frame moves with the joint (lies at or below it)."""
-        jf = np.array(self.joint_frames)
-        return (np.asarray(frames)[None, :] >= jf[:, None]).astype(np.float64)
 
 
 class ChainPoses(NamedTuple):
     """Batched FK of every kept frame. ``N`` configurations."""
 
     p_frames: torch.Tensor  # (N, F, 3) frame origins, root frame, m
-    w_joint: torch.Tensor  # (N, n_theta, 3) world unit axis of each joint
-    p_joint: torch.Tensor  # (N, n_theta, 3) world origin of each joint frame
     R_ee: torch.Tensor  # (N, 3, 3) rotation of the last frame (the EE)
 
 
 class TorchChain:
-    """:class:`ChainSpec` as tensors of one dtype and device, with batched FK and Jacobian products."""
+    """:class:`ChainSpec` as tensors of one dtype and device, with batched FK."""
 
     def __init__(self, spec: ChainSpec, dtype: torch.dtype, device: torch.device) -> None:
         kw = dict(dtype=dtype, device=device)
@@ -144,15 +138,6 @@ class TorchChain:
         self.A = torch.tensor(spec.A, **kw)
         self.b = torch.tensor(spec.b, **kw)
         self.identity_map = spec.A.shape[0] == spec.A.shape[1] and np.array_equal(spec.A, np.eye(spec.A.shape[0])) and not spec.b.any()
-        self.revolute = torch.tensor([s == REVOLUTE for s in spec.kind if s != FIXED], device=device)
-        self._below: dict[tuple[int, ...], torch.Tensor] = {}
-
-    def below(self, frames: Sequence[int]) -> torch.Tensor:
-        """:meth:`ChainSpec.below` as a tensor (cached per frame list)."""
-        key = tuple(frames)
-        if key not in self._below:
-            self._below[key] = torch.tensor(self.spec.below(key), dtype=self.dtype, device=self.device)
-        return self._below[key]
 
     def theta(self, q: torch.Tensor) -> torch.Tensor:
         return q if self.identity_map else q @ self.A.T + self.b
@@ -165,7 +150,6 @@ class TorchChain:
         Rt = None  # aligned rotation of the previous frame; None = identity (the root)
         p = None
         p_frames = [torch.zeros(N, 3, dtype=q.dtype, device=q.device)]
-        w_joint, p_joint = [], []
         for k in range(1, len(s.kind)):
             if Rt is None:
                 M = self.G[k].expand(N, 3, 3)
@@ -182,38 +166,7 @@ class TorchChain:
                     M = torch.stack([m0 * c + m1 * sn, m1 * c - m0 * sn, M[:, :, 2]], dim=-1)
                 else:
                     pos = pos + t * M[:, :, 2]
-                w_joint.append(M[:, :, 2])
-                p_joint.append(pos)
             Rt, p = M, pos
             p_frames.append(pos)
         R_ee = Rt if self.C_ee_T is None else Rt @ self.C_ee_T
-        return ChainPoses(torch.stack(p_frames, dim=1), torch.stack(w_joint, dim=1), torch.stack(p_joint, dim=1), R_ee)
-
-    def vjp(self, poses: ChainPoses, frames: Sequence[int], g_points: torch.Tensor, rho: torch.Tensor | None) -> torch.Tensor:
-        """``dL/dq`` ``(N, dof)`` from ``g_points = dL/dp`` ``(N, m, 3)`` of the points at ``frames``
-        and the EE rotation gradient ``rho`` ``(N, 3)`` (module docstring)."""
-        below = self.below(frames)
-        P = poses.p_frames[:, list(frames)]  # (N, m, 3)
-        moment = below @ torch.linalg.cross(P, g_points)  # (N, n_theta, 3): sum_j p_j x g_j
-        force = below @ g_points  # (N, n_theta, 3): sum_j g_j
-        torque = moment - torch.linalg.cross(poses.p_joint, force)
-        if rho is not None:
-            torque = torque + rho[:, None, :]
-        gen = torch.where(self.revolute[:, None], torque, force)
-        d_theta = (poses.w_joint * gen).sum(-1)
-        return d_theta if self.identity_map else d_theta @ self.A
-
-    def point_jacobian(self, poses: ChainPoses, frames: Sequence[int]) -> torch.Tensor:
-        """``(N, m, 3, dof)``: ``dp_j/dq`` of the points at ``frames``."""
-        below, revolute = self.below(frames), self.revolute
-        P = poses.p_frames[:, list(frames)]  # (N, m, 3)
-        w = poses.w_joint[:, None]  # (N, 1, n_theta, 3)
-        lin = torch.linalg.cross(w.expand(-1, P.shape[1], -1, -1), P[:, :, None, :] - poses.p_joint[:, None])
-        lin = torch.where(revolute[None, None, :, None], lin, w)  # (N, m, n_theta, 3)
-        J = (lin * below.T[None, :, :, None]).transpose(-1, -2)  # (N, m, 3, n_theta)
-        return J if self.identity_map else J @ self.A
-
-    def rotation_jacobian(self, poses: ChainPoses) -> torch.Tensor:
-        """``(N, 3, dof)``: the EE's world angular velocity per unit ``dq``."""
-        J = torch.where(self.revolute[None, :, None], poses.w_joint, torch.zeros_like(poses.w_joint)).transpose(-1, -2)
-        return J if self.identity_map else J @ self.A
+        return ChainPoses(torch.stack(p_frames, dim=1), R_ee)

@@ -1,16 +1,15 @@
 """The retargeting objective: a robot, a loss configuration and targets -> loss of joint vectors.
 
-One place that ties FK to the loss, shared by both solvers and the retargeter. ``ocra_loss``
-runs the fused FK + loss with its analytic gradient (``ocra_torch.fused``); the plain
-composition of ``model.fk`` and ``ocra_terms`` under autograd (``ocra_loss_autograd``) gives
-the same values and is used where a target itself needs a gradient.
+The one torch definition of the maths: ``model.fk`` (``ocra_torch.kinematics``) composed with
+``ocra_terms`` (``ocra_torch.loss``), differentiated by autograd. Every other evaluation (the
+native C kernel in ``ocra_torch.native``) is tested against it; it is also the GPU path and
+the fallback where the native kernel is not built.
 """
 
 from __future__ import annotations
 
 import torch
 
-from .fused import fused_terms
 from .human import HumanFrames
 from .loss import LossConfig, LossTerms, ocra_terms
 from .robot import RobotModel
@@ -18,19 +17,8 @@ from .rotations import matrix_to_quat_wxyz, quat_wxyz_to_xyzw
 
 
 def ocra_loss(model: RobotModel, q: torch.Tensor, target: HumanFrames, cfg: LossConfig) -> LossTerms:
-    """Loss terms of ``q`` ``(*b, dof)`` against ``target`` (batch shape broadcastable to ``*b``).
-
-    Differentiable with respect to ``q`` (analytic gradient, first order); when a target field
-    requires a gradient, the autograd composition is used instead.
-    """
-    fields = (target.p_shoulder_m, target.p_elbow_m, target.p_hand_m, target.quat_hand_xyzw)
-    if any(a.requires_grad for a in fields):
-        return ocra_loss_autograd(model, q, target, cfg)
-    return fused_terms(model, q, target, cfg)
-
-
-def ocra_loss_autograd(model: RobotModel, q: torch.Tensor, target: HumanFrames, cfg: LossConfig) -> LossTerms:
-    """``ocra_terms`` on ``model.fk(q)``: the loss as plain differentiable tensor operations."""
+    """Loss terms ``(*b,)`` of ``q`` ``(*b, dof)`` against ``target`` (batch shape broadcastable to ``*b``);
+    plain differentiable tensor operations (autograd gives the gradient in ``q`` and the targets)."""
     fk = model.fk(q)
     return ocra_terms(
         fk.p_root_chain,
@@ -41,6 +29,25 @@ def ocra_loss_autograd(model: RobotModel, q: torch.Tensor, target: HumanFrames, 
         target.quat_hand_xyzw,
         cfg,
     )
+
+
+def flat_targets(target: HumanFrames, batch: torch.Size, n: int) -> tuple[torch.Tensor, ...]:
+    """Target fields broadcast to ``batch`` and flattened to ``(n, 3)`` x 3 and ``(n, 4)``."""
+    return tuple(
+        a.expand(*batch, a.shape[-1]).reshape(n, a.shape[-1])
+        for a in (target.p_shoulder_m, target.p_elbow_m, target.p_hand_m, target.quat_hand_xyzw)
+    )
+
+
+def loss_and_grad(model: RobotModel, q: torch.Tensor, tg: tuple[torch.Tensor, ...], cfg: LossConfig) -> tuple[LossTerms, torch.Tensor]:
+    """Loss terms ``(N,)`` (detached) and ``dL/dq`` ``(N, dof)`` by autograd, for ``q`` ``(N, dof)``
+    against flat targets (:func:`flat_targets`)."""
+    with torch.enable_grad():
+        qv = q.detach().requires_grad_(True)
+        fk = model.fk(qv)
+        terms = ocra_terms(fk.p_root_chain, fk.R_root_ee, *tg, cfg)
+        (g,) = torch.autograd.grad(terms.total.sum(), qv)
+    return LossTerms(*(t.detach() for t in terms)), g
 
 
 def ee_error_m(model: RobotModel, q: torch.Tensor, target: HumanFrames) -> torch.Tensor:

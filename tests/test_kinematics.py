@@ -1,5 +1,5 @@
-"""The fused chain product (ocra_torch.kinematics): FK against the independent numpy oracle,
-the geometric Jacobian and its vector product against finite differences and autograd.
+"""The chain product (ocra_torch.kinematics): FK against the independent numpy oracle, and
+autograd through it against finite differences.
 
 The general arm below has what the built-in robots lack: joint axes that are no coordinate
 axis, rotated fixed frames, a mimic joint, a continuous and a prismatic joint, fixed links.
@@ -105,46 +105,26 @@ def _poses(model, q):
 
 
 @pytest.mark.parametrize("robot", ["general", "rx200", "panda"])
-def test_point_and_rotation_jacobians_match_finite_differences(robot, general):
+def test_autograd_through_the_chain_product_matches_finite_differences(robot, general):
+    """d<W, (chain points, R_ee)>/dq by autograd through the tensor FK equals central differences."""
     model = general[0] if robot == "general" else load_robot(robot)[0]
     frames = list(model._chain_frames)
-    q = model.random_q(8, torch.Generator().manual_seed(2))
-    poses = _poses(model, q)
-    Jp = model.chain.point_jacobian(poses, frames)  # (N, m, 3, dof)
-    Jw = model.chain.rotation_jacobian(poses)  # (N, 3, dof)
+    g = torch.Generator().manual_seed(3)
+    q = model.random_q(8, g)
+    Wp = torch.randn(8, len(frames), 3, generator=g, dtype=torch.float64)
+    Wr = torch.randn(8, 3, 3, generator=g, dtype=torch.float64)
+
+    def L(qv):
+        P = _poses(model, qv)
+        return (Wp * P.p_frames[:, frames]).sum((1, 2)) + (Wr * P.R_ee).sum((1, 2))
+
+    qq = q.clone().requires_grad_(True)
+    (g_auto,) = torch.autograd.grad(L(qq).sum(), qq)
     h = 1e-6
     for j in range(model.dof):
         e = torch.zeros(model.dof, dtype=torch.float64)
         e[j] = h
-        pp, pm = _poses(model, q + e), _poses(model, q - e)
-        dP = (pp.p_frames[:, frames] - pm.p_frames[:, frames]) / (2 * h)
-        torch.testing.assert_close(Jp[..., j], dP, atol=1e-8, rtol=0)
-        # dR R^T = [w]x for the world angular velocity w
-        dR = (pp.R_ee - pm.R_ee) / (2 * h)
-        W = dR @ poses.R_ee.transpose(1, 2)
-        w = torch.stack([W[:, 2, 1], W[:, 0, 2], W[:, 1, 0]], -1)
-        torch.testing.assert_close(Jw[..., j], w, atol=1e-8, rtol=0)
-
-
-@pytest.mark.parametrize("robot", ["general", "panda"])
-def test_vjp_matches_autograd_through_the_chain_product(robot, general):
-    """dL/dq from (dL/dp_j, rho) equals autograd of L through the plain tensor FK."""
-    model = general[0] if robot == "general" else load_robot(robot)[0]
-    frames = list(model._chain_frames)
-    g = torch.Generator().manual_seed(3)
-    q = model.random_q(16, g)
-    Wp = torch.randn(16, len(frames), 3, generator=g, dtype=torch.float64)
-    Wr = torch.randn(16, 3, 3, generator=g, dtype=torch.float64)
-    qq = q.clone().requires_grad_(True)
-    P = _poses(model, qq)
-    L = (Wp * P.p_frames[:, frames]).sum() + (Wr * P.R_ee).sum()
-    (g_auto,) = torch.autograd.grad(L, qq)
-    poses = _poses(model, q)
-    # rho for L = <Wr, R>: dL = <Wr, [delta]x R> = delta . axial(R Wr^T - Wr R^T) / ... as a vector
-    M = poses.R_ee @ Wr.transpose(1, 2)
-    rho = torch.stack([M[:, 1, 2] - M[:, 2, 1], M[:, 2, 0] - M[:, 0, 2], M[:, 0, 1] - M[:, 1, 0]], -1)
-    g_vjp = model.chain.vjp(poses, frames, Wp, rho)
-    torch.testing.assert_close(g_vjp, g_auto, atol=1e-12, rtol=1e-12)
+        torch.testing.assert_close(g_auto[:, j], (L(q + e) - L(q - e)) / (2 * h), atol=1e-8, rtol=1e-7)
 
 
 def test_float32_chain_is_close_to_float64(general):
