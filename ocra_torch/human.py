@@ -15,6 +15,29 @@ SIDES = ("right", "left")
 MIN_SEGMENT_M = 1e-6  # a shorter upper arm or forearm has no direction
 QUAT_NORM_TOL = 1e-3  # |‖q‖ - 1| above this means the quaternion was not normalised
 
+# One frame packed as 13 float64: the layout of ``HumanFrames.packed()`` and of the native
+# kernel's targets (mirrored once in ocra_torch/native/csrc/ocra.h).
+PACKED_SLICES = {"p_shoulder_m": slice(0, 3), "p_elbow_m": slice(3, 6), "p_hand_m": slice(6, 9), "quat_hand_xyzw": slice(9, 13)}
+PACKED_SIZE = 13
+
+
+def packed_problems(x: np.ndarray) -> list[tuple[str, np.ndarray]]:
+    """(description, bool mask ``(*b,)``) per kind of problem, for packed frames ``x`` ``(*b, 13)``."""
+    s, e, h, qt = (x[..., sl] for sl in PACKED_SLICES.values())
+    # NaN norms compare False below: a NaN frame is reported once, as non-finite
+    with np.errstate(invalid="ignore", over="ignore"):
+        nonfinite = ~np.isfinite(x).all(-1)
+        upper = np.sqrt(((e - s) ** 2).sum(-1))
+        fore = np.sqrt(((h - e) ** 2).sum(-1))
+        qn = np.sqrt((qt**2).sum(-1))
+    return [
+        ("a non-finite (NaN or inf) value", nonfinite),
+        (f"a zero-length upper arm (shoulder-elbow < {MIN_SEGMENT_M} m)", upper < MIN_SEGMENT_M),
+        (f"a zero-length forearm (elbow-hand < {MIN_SEGMENT_M} m)", fore < MIN_SEGMENT_M),
+        ("a zero hand quaternion", qn < 1e-9),
+        (f"an unnormalised hand quaternion (|norm - 1| > {QUAT_NORM_TOL})", (np.abs(qn - 1) > QUAT_NORM_TOL) & (qn >= 1e-9)),
+    ]
+
 
 @dataclass(frozen=True)
 class HumanFrames:
@@ -94,22 +117,17 @@ class HumanFrames:
         return replace(self, p_shoulder_m=shoulder, p_elbow_m=elbow, p_hand_m=hand)
 
     # ------------------------------------------------------------------ validation
+    def packed(self) -> np.ndarray:
+        """The frames as float64 numpy ``(*batch, 13)`` on the CPU (``PACKED_SLICES``)."""
+        fields = (self.p_shoulder_m, self.p_elbow_m, self.p_hand_m, self.quat_hand_xyzw)
+        if all(a.dtype == torch.float64 and a.device.type == "cpu" and not a.requires_grad for a in fields):
+            return np.concatenate([a.numpy() for a in fields], axis=-1)
+        return torch.cat([a.detach().to("cpu", torch.float64) for a in fields], dim=-1).numpy()
+
     def problems(self) -> list[tuple[str, torch.Tensor]]:
         """(description, per-frame bool mask of frames with that problem), for each kind of problem."""
-        fields = (self.p_shoulder_m, self.p_elbow_m, self.p_hand_m, self.quat_hand_xyzw)
-        nonfinite = torch.zeros(self.batch_shape, dtype=torch.bool, device=self.p_hand_m.device)
-        for a in fields:
-            nonfinite |= ~torch.isfinite(a).all(-1)
-        upper = torch.nan_to_num((self.p_elbow_m - self.p_shoulder_m).norm(dim=-1), nan=1.0)
-        fore = torch.nan_to_num((self.p_hand_m - self.p_elbow_m).norm(dim=-1), nan=1.0)
-        qn = torch.nan_to_num(self.quat_hand_xyzw.norm(dim=-1), nan=1.0)
-        return [
-            ("a non-finite (NaN or inf) value", nonfinite),
-            (f"a zero-length upper arm (shoulder-elbow < {MIN_SEGMENT_M} m)", upper < MIN_SEGMENT_M),
-            (f"a zero-length forearm (elbow-hand < {MIN_SEGMENT_M} m)", fore < MIN_SEGMENT_M),
-            ("a zero hand quaternion", qn < 1e-9),
-            (f"an unnormalised hand quaternion (|norm - 1| > {QUAT_NORM_TOL})", ((qn - 1).abs() > QUAT_NORM_TOL) & (qn >= 1e-9)),
-        ]
+        dev = self.p_hand_m.device
+        return [(what, torch.from_numpy(np.asarray(mask)).to(dev)) for what, mask in packed_problems(self.packed())]
 
     def valid_mask(self) -> torch.Tensor:
         """``(*batch,)`` bool: True where the frame can be retargeted."""

@@ -2,7 +2,8 @@
 # Set up the project's virtual environment in .venv (idempotent), then run a task:
 #   scripts/dev.sh demo [ocra demo options]   retarget the built-in demo motion
 #   scripts/dev.sh test [pytest options]      run the test suite
-# Re-installs only when pyproject.toml, setup.py or this script change.
+# Re-installs only when pyproject.toml, setup.py, this script or the native kernel's C sources
+# (ocra_torch/native/csrc, compiled by the install) change.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -15,7 +16,7 @@ TORCH_SPEC=${OCRA_TORCH:-torch==2.13.0}
 # venv: the ROS wheels' re-exec hook adds about 20 ms to each Python start, measured).
 EXTRAS=${OCRA_EXTRAS:-dev,parity,viz,ros,cluster,camera,ros2,ros2-test}
 
-want="$(cat pyproject.toml setup.py scripts/dev.sh | sha256sum | cut -d' ' -f1) $TORCH_SPEC $EXTRAS"
+want="$(cat pyproject.toml setup.py scripts/dev.sh ocra_torch/native/csrc/* | sha256sum | cut -d' ' -f1) $TORCH_SPEC $EXTRAS"
 stamp="$VENV/.ocra-setup"
 if [ ! -x "$VENV/bin/python" ]; then
   echo "creating $VENV" >&2

@@ -1,7 +1,9 @@
-"""The native C kernels (ocra_torch.native): the same loss and gradient as the fused tensor path,
-the same multi-start L-BFGS as the tensor loop, and the sequence sweeps.
+"""The native C kernel (ocra_torch.native): the same loss and gradient as the torch definition
+(autograd), the same multi-start L-BFGS as the tensor loop, and the sequence sweeps (its build
+and loading: test_native_build.py).
 
-Skipped (with the reason) where the library cannot be built: no C compiler."""
+The kernel is built at install (pip install -e .); these tests never compile. They fail where it
+is missing (a broken build must not pass for a fallback) and skip only under OCRA_NATIVE=0."""
 
 from __future__ import annotations
 
@@ -13,13 +15,13 @@ import pytest
 import torch
 
 from ocra_torch import native
-from ocra_torch.fused import flat_targets, loss_and_grad
-from ocra_torch.objective import ee_error_m, fk_targets, ocra_loss
+from ocra_torch.native import layout, loader
+from ocra_torch.objective import ee_error_m, flat_targets, fk_targets, loss_and_grad, ocra_loss
 from ocra_torch.robot import RobotModel
 from ocra_torch.robots import load_robot
 from ocra_torch.solvers.lbfgs import LbfgsConfig, lbfgs_multistart, resolve_backend, sweep_refine
 
-pytestmark = pytest.mark.skipif(not native.available(), reason=f"native kernels unavailable: {native.error()}")
+pytestmark = pytest.mark.skipif(loader.disabled(), reason="OCRA_NATIVE=0: the native kernel is switched off")
 KINDS = ("exact", "reference")
 
 
@@ -37,7 +39,7 @@ def _tgt(t, n):
 
 @pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("name,chain", [("rx200", None), ("rx200", "reference"), ("panda", None), ("ur5", None), ("so101", None)])
-def test_native_loss_terms_and_gradient_match_fused(name, chain, kind):
+def test_native_loss_terms_and_gradient_match_autograd(name, chain, kind):
     model, cfg = load_robot(name, chain=chain)
     lc = replace(cfg.loss, kind=kind)
     q, t = generic(model, 600, 1)  # > one chunk: the threaded split is exercised
@@ -50,27 +52,32 @@ def test_native_loss_terms_and_gradient_match_fused(name, chain, kind):
 
 @pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("name,chain", [("rx200", None), ("rx200", "reference"), ("panda", None), ("so101", None)])
-def test_vectorised_blocks_agree_with_the_one_configuration_kernel(name, chain, kind):
-    """Batches run in blocks through the vectorised kernel (native_lanes_src), single calls through
-    eval_one: the same values to rounding, also at the special points (exact matches, a target
-    repeated with stride 0, a zero-length human segment, NaN inputs) and for a tail block."""
+@pytest.mark.parametrize("tail", [7, 2])
+def test_vectorised_blocks_agree_with_the_one_configuration_kernel(name, chain, kind, tail):
+    """Batches run in blocks of 16 lanes (a tail: a padded block of 8, or under 4 one by one),
+    single calls through the same template at one lane: the same values to rounding (libmvec's
+    vector math against libm's), also at the special points (exact matches, a target repeated
+    with stride 0, a zero-length human segment, NaN inputs)."""
     model, cfg = load_robot(name, chain=chain)
     lc = replace(cfg.loss, kind=kind)
     obj = native.objective_for(model, lc)
-    n = 16 * 5 + 7  # whole blocks and a tail
+    n = 16 * 5 + tail  # whole blocks and a tail
     q, t = generic(model, n, 4)
     q_match = model.random_q(n, torch.Generator().manual_seed(9))
     exact = fk_targets(model, q_match)
     q, tgt = q.numpy().copy(), _tgt(t, n)
     q[::5] = q_match.numpy()[::5]  # these lanes sit exactly on their targets
     tgt[::5] = _tgt(exact, n)[::5]
-    tgt[3, 3:6] = tgt[3, 0:3]  # a zero-length upper arm
+    tgt[3, layout.TARGET_SLICES["p_elbow_m"]] = tgt[3, layout.TARGET_SLICES["p_shoulder_m"]]  # a zero-length upper arm
     q[7, 1] = np.nan  # a bad joint value and a bad target: NaN out, in their lanes only
-    tgt[12, 8] = np.inf
+    tgt[12, layout.TARGET_SLICES["p_hand_m"].start + 2] = np.inf
+    q[n - 1, 0] = np.nan  # in the tail too
+    bad = (7, 12, n - 1)
     f, g, tm = obj.evaluate(q, tgt, threads=1, terms=True)
+    assert np.isfinite(f[[i for i in range(n) if i not in bad]]).all()
     for i in range(n):
         f1, g1, t1 = obj.evaluate(q[i : i + 1], tgt[i], threads=1, terms=True)
-        if i in (7, 12):
+        if i in bad:
             assert np.isnan(f[i]) and np.isnan(g[i]).all() and np.isnan(tm[i]).all() and np.isnan(f1[0])
             continue
         np.testing.assert_allclose(f[i], f1[0], rtol=1e-12, atol=1e-15, err_msg=f"frame {i}")
@@ -113,22 +120,32 @@ def test_native_edge_cases_finite_and_nan_for_bad_input():
     np.testing.assert_allclose(f, terms.total.numpy(), rtol=1e-12, atol=1e-15)
     assert np.isfinite(g).all()
     bad = _tgt(exact, 8)
-    bad[2, 6] = math.nan
+    bad[2, layout.TARGET_SLICES["p_hand_m"].start] = math.nan
     f, g = native.objective_for(model, cfg.loss).evaluate(q.numpy(), bad)
     assert math.isnan(f[2]) and np.isnan(g[2]).all() and np.isfinite(f[[0, 1, 3]]).all()
 
 
 def test_single_eval_matches_batched_eval():
+    """SingleEval is the one-configuration evaluation bit for bit; a batch of 4 (a padded block of
+    8 lanes) agrees to rounding."""
     model, cfg = load_robot("panda")
     q, t = generic(model, 4, 4)
     obj = native.objective_for(model, cfg.loss)
-    f, g = obj.evaluate(q.numpy(), _tgt(t, 4))
+    tgt = _tgt(t, 4)
+    f, g = obj.evaluate(q.numpy(), tgt)
     one = obj.single()
     for k in range(4):
         tk = t[k]
         one.set_target(tk.p_shoulder_m.tolist(), tk.p_elbow_m.tolist(), tk.p_hand_m.tolist(), tk.quat_hand_xyzw.tolist())
         fk, gk = one.loss_and_grad(q[k].numpy())
-        assert fk == f[k] and np.array_equal(gk, g[k])
+        f1, g1 = obj.evaluate(q[k : k + 1].numpy(), tgt[k])
+        assert fk == f1[0] and np.array_equal(gk, g1[0])
+        np.testing.assert_allclose([fk, *gk], [f[k], *g[k]], rtol=1e-12, atol=1e-15)
+        one.set_packed_target(tgt[k])
+        total, *eps, ee_m = one.terms(q[k].numpy())
+        _, _, t1 = obj.evaluate(q[k : k + 1].numpy(), tgt[k], terms=True)
+        assert total == fk and eps == t1[0].tolist()
+        assert ee_m == pytest.approx(float(ee_error_m(model, q[k], tk)), rel=1e-12)
 
 
 @pytest.mark.parametrize("name", ["rx200", "panda"])
@@ -162,10 +179,9 @@ def test_native_multistart_solves_reachable_targets_and_is_deterministic():
 def test_backend_resolution():
     model, _ = load_robot("rx200")
     assert resolve_backend(LbfgsConfig(), model) == "native"
-    assert resolve_backend(LbfgsConfig(bounds="project"), model) == "torch"
     assert resolve_backend(LbfgsConfig(), model.to(torch.float32)) == "torch"
     with pytest.raises(ValueError, match="float64 CPU"):
-        resolve_backend(LbfgsConfig(backend="native", bounds="project"), model)
+        resolve_backend(LbfgsConfig(backend="native"), model.to(torch.float32))
     with pytest.raises(ValueError, match="backend"):
         LbfgsConfig(backend="gpu")
 
@@ -190,25 +206,6 @@ def test_peak_rates_are_positive_and_simd_is_not_slower():
     v = native.peak_rate(True, threads=1, n=1024, depth=256, repeats=2)
     assert s["gops_per_s"] > 0 and v["gops_per_s"] > 0
     assert v["gops_per_s"] > 0.5 * s["gops_per_s"]
-
-
-def test_build_without_libmvec_gives_the_same_values(tmp_path, monkeypatch):
-    """Where glibc's vector math library cannot be linked the kernels build with scalar math calls
-    (OCRA_NO_MVEC): same results."""
-    model, cfg = load_robot("panda")
-    q, t = generic(model, 40, 6)
-    q, tgt = q.numpy(), _tgt(t, 40)
-    f, g = native.NativeObjective(model, cfg.loss).evaluate(q, tgt, threads=1)
-    monkeypatch.setenv("OCRA_NATIVE_CACHE", str(tmp_path))
-    monkeypatch.setattr(native, "_VARIANTS", native._VARIANTS[1:])
-    monkeypatch.setattr(native, "_LIB", None)
-    monkeypatch.setattr(native, "_ERROR", None)
-    lib = native.library()
-    assert lib is not None and native.error() is None and native._VARIANTS[0][1] == ["-DOCRA_NO_MVEC"]
-    assert any(tmp_path.glob("native-*/ocra_native.so"))
-    f2, g2 = native.NativeObjective(model, cfg.loss).evaluate(q, tgt, threads=1)
-    np.testing.assert_allclose(f2, f, rtol=1e-12, atol=1e-15)
-    np.testing.assert_allclose(g2, g, rtol=1e-9, atol=1e-12)
 
 
 @pytest.mark.filterwarnings("ignore:os.fork")  # the child runs only the C kernels (no JAX, no torch threads)
@@ -239,7 +236,7 @@ def test_threaded_evaluation_is_exact_concurrent_and_survives_fork():
     for th in threads:
         th.join(timeout=60)
     np.testing.assert_array_equal(out[0], f1)
-    np.testing.assert_allclose(out[1], f1[::-1], rtol=1e-12)  # the tail (scalar) block holds other frames
+    np.testing.assert_allclose(out[1], f1[::-1], rtol=1e-12)  # the tail block (8 lanes) holds other frames
     read_fd, write_fd = os.pipe()
     pid = os.fork()
     if pid == 0:  # the child: only the native kernels, then leave at once

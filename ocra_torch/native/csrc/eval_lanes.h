@@ -1,35 +1,27 @@
-"""C source of the vectorised evaluation: ``eval_one`` of ``native_src`` for LANES configurations at once.
+/* The one evaluation of the OCRA loss in C: FK, loss terms and analytic gradient, for LANES
+   configurations at once. A template: eval.c includes it once per width, with LANES defined
+   (16 for batches, 8 for the K starts of a frame, 1 for one configuration).
 
-Every scalar of ``eval_one`` becomes an array over ``LANES`` configurations and every operation
-a loop over them (``#pragma omp simd``, compiled with ``-fopenmp-simd``): branches become
-selects, so the compiler turns each loop into SIMD instructions; sin, cos, atan2, exp, log and
-pow call glibc's vector math library (libmvec, declared ``simd`` below). The maths, the order of
-the terms and the choices at the special points (a distance exactly 0, a degenerate segment, the
-quaternion formula) are those of ``eval_one``; libmvec's functions are within 4 ulp of libm's,
-so the two agree to rounding (tested). ``ocra_eval`` runs blocks of ``LANES`` configurations
-through it and the rest through ``eval_one``. Where libmvec cannot be linked, ``OCRA_NO_MVEC``
-builds the same loops with scalar math calls (still correct, less vectorised).
-"""
+   The maths is that of ocra_torch.objective (model.fk composed with ocra_terms, the gradient
+   by hand through the geometric Jacobian): the aligned chain product, the loss terms in the
+   same order, the same choices at the special points (a distance exactly 0, a degenerate
+   segment, the quaternion formula). Every scalar is an array over LANES configurations and
+   every operation a loop over them (LL: `#pragma omp simd`, compiled with -fopenmp-simd):
+   branches are selects, so each loop becomes SIMD instructions, and sin, cos, atan2, exp, log
+   and pow call libmvec (vecmath.h). At LANES = 1 the loops are plain scalar code. */
 
-# Declarations that must precede any use (kept apart from the kernel, which follows eval_one).
-C_HEADER = r"""
-#ifndef OCRA_NO_MVEC
-double sin(double) __attribute__((simd("notinbranch")));
-double cos(double) __attribute__((simd("notinbranch")));
-double atan2(double, double) __attribute__((simd("notinbranch")));
-double exp(double) __attribute__((simd("notinbranch")));
-double log(double) __attribute__((simd("notinbranch")));
-double pow(double, double) __attribute__((simd("notinbranch")));
+#ifndef LANES
+#error "define LANES before including eval_lanes.h"
 #endif
-"""
 
-_TEMPLATE = r"""
-#define LANES @W@
+#define LANED_CAT_(name, w) name##w
+#define LANED_CAT(name, w) LANED_CAT_(name, w)
+#define LANED(name) LANED_CAT(name, LANES) /* eval_lanes -> eval_lanes16 */
 #define LL _Pragma("omp simd") for (l = 0; l < LANES; l++)
 
-/* soft minimum over n distances d[i][l] (dinv: their inverses, 0 where d = 0) and its weights
-   w[i][l] = dcd/dd (softmin() per lane) */
-static void softmin_lanes@W@(const Robot* R, double d[][LANES], double dinv[][LANES], int n, double w[][LANES], double* cd) {
+/* soft minimum cd over n distances d[i][l] (dinv: their inverses, 0 where d = 0) and its
+   weights w[i][l] = dcd/dd: log-sum-exp (reference) or the p-norm of the ratios lo/d (exact) */
+static void LANED(softmin_lanes)(const Robot* R, double d[][LANES], double dinv[][LANES], int n, double w[][LANES], double* cd) {
     int i, l;
     double lo[LANES], s[LANES];
     LL lo[l] = d[0][l];
@@ -67,9 +59,9 @@ static void softmin_lanes@W@(const Robot* R, double d[][LANES], double dinv[][LA
     }
 }
 
-/* distance of points p to segments a + t u (seg() per lane); a, u, uu = |u|^2 and its inverse
-   per lane; out: d, 1/d (0 where d = 0), t and the unit normal */
-static void seg_lanes@W@(const double p[3][LANES], const double a[3][LANES], const double u[3][LANES], const double* uu,
+/* distance of points p to segments a + t u, t clipped to [0, 1] (|u|^2 <= 1e-6: from a);
+   a, u, uu = |u|^2 and its inverse per lane; out: d, 1/d (0 where d = 0), t and the unit normal */
+static void LANED(seg_lanes)(const double p[3][LANES], const double a[3][LANES], const double u[3][LANES], const double* uu,
                       const double* inv_uu, double* d, double* dinv, double* t, double nh[3][LANES]) {
     int l;
     LL {
@@ -85,18 +77,18 @@ static void seg_lanes@W@(const double p[3][LANES], const double a[3][LANES], con
     }
 }
 
-/* LANES configurations: q (LANES x dof), tgt (LANES x 13, stride ts), f (LANES), g (LANES x dof),
-   terms (LANES x 3) or NULL */
-static void eval_lanes@W@(const Robot* R, const double* q, const double* tgt, int ts, double* f, double* g, double* terms) {
+/* LANES configurations: q (LANES x dof), tgt (LANES x TGT_SIZE, stride ts), f (LANES),
+   g (LANES x dof), terms (LANES x TERMS_SIZE) or NULL */
+void LANED(eval_lanes)(const Robot* R, const double* q, const double* tgt, int ts, double* f, double* g, double* terms) {
     int i, j, c, k, kf, l;
     const int m = R->m, dof = R->dof, ns = R->m - 1;
-    double Q[MAXD][LANES], th[MAXD][LANES], T[13][LANES], bad[LANES];
+    double Q[MAXD][LANES], th[MAXD][LANES], T[TGT_SIZE][LANES], bad[LANES];
     double Rm[9][LANES], p[3][LANES], wj[MAXD][3][LANES], oj[MAXD][3][LANES];
     double P[MAXM][3][LANES], pos[MAXF][3][LANES];
     /* transpose in */
     LL bad[l] = 0.0;
     for (j = 0; j < dof; j++) LL { Q[j][l] = q[(size_t)l * dof + j]; bad[l] += isfinite(Q[j][l]) ? 0.0 : 1.0; }
-    for (j = 0; j < 13; j++) LL { T[j][l] = tgt[(size_t)l * ts + j]; bad[l] += isfinite(T[j][l]) ? 0.0 : 1.0; }
+    for (j = 0; j < TGT_SIZE; j++) LL { T[j][l] = tgt[(size_t)l * ts + j]; bad[l] += isfinite(T[j][l]) ? 0.0 : 1.0; }
     for (i = 0; i < R->nth; i++) {
         if (R->identity) { LL th[i][l] = Q[i][l]; continue; }
         LL th[i][l] = R->b[i];
@@ -153,8 +145,10 @@ static void eval_lanes@W@(const Robot* R, const double* q, const double* tgt, in
     double lenH[LANES], length[LANES], inv_len[LANES], segA[MAXM][3][LANES], segU[MAXM][3][LANES], segUU[MAXM][LANES];
     double segIUU[MAXM][LANES], segUh[MAXM][3][LANES];
     LL {
-        double u0 = T[3][l] - T[0][l], u1 = T[4][l] - T[1][l], u2 = T[5][l] - T[2][l];
-        double v0 = T[6][l] - T[3][l], v1 = T[7][l] - T[4][l], v2 = T[8][l] - T[5][l];
+        double u0 = T[TGT_ELBOW][l] - T[TGT_SHOULDER][l], u1 = T[TGT_ELBOW + 1][l] - T[TGT_SHOULDER + 1][l];
+        double u2 = T[TGT_ELBOW + 2][l] - T[TGT_SHOULDER + 2][l];
+        double v0 = T[TGT_HAND][l] - T[TGT_ELBOW][l], v1 = T[TGT_HAND + 1][l] - T[TGT_ELBOW + 1][l];
+        double v2 = T[TGT_HAND + 2][l] - T[TGT_ELBOW + 2][l];
         lenH[l] = sqrt(u0 * u0 + u1 * u1 + u2 * u2) + sqrt(v0 * v0 + v1 * v1 + v2 * v2);
         length[l] = lenH[l];
     }
@@ -175,27 +169,28 @@ static void eval_lanes@W@(const Robot* R, const double* q, const double* tgt, in
     double dA[2][MAXM][LANES], iA[2][MAXM][LANES], tA[2][MAXM][LANES], nA[2][MAXM][3][LANES], wA[2][MAXM][LANES];
     double dB[MAXM][2][LANES], iB[MAXM][2][LANES], nB[MAXM][2][3][LANES], wB[MAXM][2][LANES], tB[LANES];
     int pi;
-    for (pi = 0; pi < 2; pi++) {
+    for (pi = 0; pi < 2; pi++) {  /* elbow, then hand */
+        const int at = pi == 0 ? TGT_ELBOW : TGT_HAND;
         double pt_[3][LANES];
-        for (c = 0; c < 3; c++) LL pt_[c][l] = T[3 + 3 * pi + c][l];
-        for (i = 0; i < ns; i++) seg_lanes@W@((const double(*)[LANES])pt_, (const double(*)[LANES])segA[i], (const double(*)[LANES])segU[i],
+        for (c = 0; c < 3; c++) LL pt_[c][l] = T[at + c][l];
+        for (i = 0; i < ns; i++) LANED(seg_lanes)((const double(*)[LANES])pt_, (const double(*)[LANES])segA[i], (const double(*)[LANES])segU[i],
                                            segUU[i], segIUU[i], dA[pi][i], iA[pi][i], tA[pi][i], nA[pi][i]);
-        softmin_lanes@W@(R, dA[pi], iA[pi], ns, wA[pi], cds[pi]);
+        LANED(softmin_lanes)(R, dA[pi], iA[pi], ns, wA[pi], cds[pi]);
     }
     {
         double hA[2][3][LANES], hU[2][3][LANES], hUU[2][LANES], hIUU[2][LANES];
         for (c = 0; c < 3; c++) LL {
-            hA[0][c][l] = T[c][l]; hU[0][c][l] = T[3 + c][l] - T[c][l];
-            hA[1][c][l] = T[3 + c][l]; hU[1][c][l] = T[6 + c][l] - T[3 + c][l];
+            hA[0][c][l] = T[TGT_SHOULDER + c][l]; hU[0][c][l] = T[TGT_ELBOW + c][l] - T[TGT_SHOULDER + c][l];
+            hA[1][c][l] = T[TGT_ELBOW + c][l]; hU[1][c][l] = T[TGT_HAND + c][l] - T[TGT_ELBOW + c][l];
         }
         for (i = 0; i < 2; i++) LL {
             hUU[i][l] = hU[i][0][l] * hU[i][0][l] + hU[i][1][l] * hU[i][1][l] + hU[i][2][l] * hU[i][2][l];
             hIUU[i][l] = 1.0 / hUU[i][l];
         }
         for (j = 0; j < m; j++) {
-            for (i = 0; i < 2; i++) seg_lanes@W@((const double(*)[LANES])P[j], (const double(*)[LANES])hA[i], (const double(*)[LANES])hU[i],
+            for (i = 0; i < 2; i++) LANED(seg_lanes)((const double(*)[LANES])P[j], (const double(*)[LANES])hA[i], (const double(*)[LANES])hU[i],
                                               hUU[i], hIUU[i], dB[j][i], iB[j][i], tB, nB[j][i]);
-            softmin_lanes@W@(R, dB[j], iB[j], 2, wB[j], cds[2 + j]);
+            LANED(softmin_lanes)(R, dB[j], iB[j], 2, wB[j], cds[2 + j]);
         }
     }
     const int ncd = m + 2;
@@ -217,7 +212,9 @@ static void eval_lanes@W@(const Robot* R, const double* q, const double* tgt, in
     /* EE position and orientation */
     double ee[3][LANES], dee2[LANES], dee[LANES], eps_ee[LANES], eps_o[LANES], total[LANES], drho[3][LANES];
     LL {
-        ee[0][l] = P[m - 1][0][l] - T[6][l]; ee[1][l] = P[m - 1][1][l] - T[7][l]; ee[2][l] = P[m - 1][2][l] - T[8][l];
+        ee[0][l] = P[m - 1][0][l] - T[TGT_HAND][l];
+        ee[1][l] = P[m - 1][1][l] - T[TGT_HAND + 1][l];
+        ee[2][l] = P[m - 1][2][l] - T[TGT_HAND + 2][l];
         dee2[l] = ee[0][l] * ee[0][l] + ee[1][l] * ee[1][l] + ee[2][l] * ee[2][l];
         dee[l] = sqrt(dee2[l]);
         eps_ee[l] = dee[l] * inv_len[l];
@@ -229,7 +226,8 @@ static void eval_lanes@W@(const Robot* R, const double* q, const double* tgt, in
         double m00 = Rm[0][l], m01 = Rm[1][l], m02 = Rm[2][l], m10 = Rm[3][l], m11 = Rm[4][l], m12 = Rm[5][l];
         double m20 = Rm[6][l], m21 = Rm[7][l], m22 = Rm[8][l];
         double s0 = 1.0 + m00 + m11 + m22, s1 = 1.0 + m00 - m11 - m22, s2 = 1.0 - m00 + m11 - m22, s3 = 1.0 - m00 - m11 + m22;
-        /* the first largest of s0..s3 picks the formula (as quat_wxyz), as 0/1 weights: exact blends */
+        /* rotation matrix -> quaternion: the first largest of s0..s3 picks the formula (as
+           rotations.matrix_to_quat_wxyz), as 0/1 weights: exact blends */
         double best = s0, k1 = s1 > best, k2, k3;
         best = k1 != 0.0 ? s1 : best; k2 = s2 > best;
         best = k2 != 0.0 ? s2 : best; k3 = s3 > best;
@@ -242,7 +240,7 @@ static void eval_lanes@W@(const Robot* R, const double* q, const double* tgt, in
         double q1 = (c0 * a + c1 * rr + c2 * e1 + c3 * e2) * id;
         double q2 = (c0 * b + c1 * e1 + c2 * rr + c3 * e3) * id;
         double q3 = (c0 * cc + c1 * e2 + c2 * e3 + c3 * rr) * id;
-        double bw = T[12][l], bx = -T[9][l], by = -T[10][l], bz = -T[11][l];
+        double bw = T[TGT_QUAT + 3][l], bx = -T[TGT_QUAT][l], by = -T[TGT_QUAT + 1][l], bz = -T[TGT_QUAT + 2][l];
         double w = q0 * bw - q1 * bx - q2 * by - q3 * bz;
         double vx = q0 * bx + q1 * bw + q2 * bz - q3 * by;
         double vy = q0 * by - q1 * bz + q2 * bw + q3 * bx;
@@ -305,7 +303,7 @@ static void eval_lanes@W@(const Robot* R, const double* q, const double* tgt, in
             dth[i][l] = wj[i][0][l] * F[0][l] + wj[i][1][l] * F[1][l] + wj[i][2][l] * F[2][l];
         }
     }
-    /* transpose out; a non-finite input gives NaN everywhere, as eval_one */
+    /* transpose out; a non-finite input gives NaN in every output of its lane */
     for (j = 0; j < dof; j++) {
         double gj[LANES];
         if (R->identity) LL gj[l] = dth[j][l];
@@ -317,15 +315,14 @@ static void eval_lanes@W@(const Robot* R, const double* q, const double* tgt, in
     }
     LL f[l] = bad[l] != 0.0 ? NAN : total[l];
     if (terms) LL {
-        terms[3 * l] = bad[l] != 0.0 ? NAN : eps_s[l];
-        terms[3 * l + 1] = bad[l] != 0.0 ? NAN : eps_o[l];
-        terms[3 * l + 2] = bad[l] != 0.0 ? NAN : eps_ee[l];
+        double* tl = terms + TERMS_SIZE * l;
+        tl[TERM_EPS_S] = bad[l] != 0.0 ? NAN : eps_s[l];
+        tl[TERM_EPS_O] = bad[l] != 0.0 ? NAN : eps_o[l];
+        tl[TERM_EPS_EE] = bad[l] != 0.0 ? NAN : eps_ee[l];
+        tl[TERM_EE_M] = bad[l] != 0.0 ? NAN : dee[l];
     }
 }
 #undef LL
-#undef LANES
-"""
-
-# Blocks of 16 for batched evaluation (the fastest here, 8 and 32 slower); blocks of 8 for the
-# multi-start L-BFGS, whose K = 8 starts of a frame are evaluated together.
-C_LANES = _TEMPLATE.replace("@W@", "16") + _TEMPLATE.replace("@W@", "8") + "\n#define LANES 16\n"
+#undef LANED
+#undef LANED_CAT
+#undef LANED_CAT_

@@ -1,16 +1,14 @@
-"""C source of ``ocra_eval_mt``: a batched evaluation split over persistent worker threads.
+/* ocra_eval_mt: a batched evaluation split over persistent worker threads.
 
-The Python thread pool of ``ocra_torch.native`` costs a thread wake-up per call (measured: about
-70 us on this 2-core VM, 12 % of an 8,192-configuration evaluation). Here each worker is a
-pthread that, after a job, spins for about a millisecond waiting for the next one before it
-sleeps on a condition variable; the calling thread takes the first share itself. Calls are
-serialised by a mutex (two Python threads may call at once). After ``fork`` the child has no
-workers: a ``pthread_atfork`` handler resets the pool, and the child starts its own on first use.
-"""
-
-C_POOL = r"""
+   A Python thread pool costs a thread wake-up per call (measured: about 70 us on a 2-core VM,
+   12 % of an 8,192-configuration evaluation). Here each worker is a pthread that, after a job,
+   spins for about a millisecond waiting for the next one before it sleeps on a condition
+   variable; the calling thread takes the first share itself. Calls are serialised by a mutex
+   (two Python threads may call at once). After fork the child has no workers: a pthread_atfork
+   handler resets the pool, and the child starts its own on first use. */
 #include <pthread.h>
 
+#include "ocra.h"
 #if defined(__x86_64__) || defined(__i386__)
 #define CPU_PAUSE() __builtin_ia32_pause()
 #else
@@ -59,14 +57,14 @@ static void* pool_main(void* arg) {
     return 0;
 }
 
-/* ocra_eval over `threads` threads (the caller and threads - 1 workers), shares in whole LANES
-   blocks. Returns the number of threads used. */
-int ocra_eval_mt(const Robot* R, int N, const double* q, const double* tgt, int tgt_stride, double* f, double* g, double* terms,
+/* ocra_eval over `threads` threads (the caller and threads - 1 workers), shares in whole BLOCKs.
+   Returns the number of threads used. */
+OCRA_API int ocra_eval_mt(const Robot* R, int N, const double* q, const double* tgt, int tgt_stride, double* f, double* g, double* terms,
                  int threads) {
     int t, a, seqs[POOL_MAX];
     const size_t n = R->dof;
     if (threads > POOL_MAX) threads = POOL_MAX;
-    if (threads < 2 || N < 2 * LANES) { ocra_eval(R, N, q, tgt, tgt_stride, f, g, terms); return 1; }
+    if (threads < 2 || N < 2 * BLOCK) { ocra_eval(R, N, q, tgt, tgt_stride, f, g, terms); return 1; }
     pthread_mutex_lock(&pool_call_mu);
     if (!pool_fork_hook) { pthread_atfork(0, 0, pool_child_after_fork); pool_fork_hook = 1; }
     while (pool_workers < threads - 1) {
@@ -78,14 +76,14 @@ int ocra_eval_mt(const Robot* R, int N, const double* q, const double* tgt, int 
     }
     if (threads > pool_workers + 1) threads = pool_workers + 1;
     /* shares: block-aligned; share 0 (the caller's) first */
-    int blocks = N / LANES, start[POOL_MAX + 1];
-    for (t = 0; t <= threads; t++) start[t] = (int)((long)blocks * t / threads) * LANES;
+    int blocks = N / BLOCK, start[POOL_MAX + 1];
+    for (t = 0; t <= threads; t++) start[t] = (int)((long)blocks * t / threads) * BLOCK;
     start[threads] = N;
     for (t = 1; t < threads; t++) {
         const int w = t - 1;
         a = start[t];
         EvalJob j = {R, start[t + 1] - a, q + a * n, tgt + (size_t)a * tgt_stride, tgt_stride, f + a, g + a * n,
-                     terms ? terms + (size_t)a * 3 : 0};
+                     terms ? terms + (size_t)a * TERMS_SIZE : 0};
         pool_job[w] = j;
         pthread_mutex_lock(&pool_mu);
         seqs[w] = pool_seq[w] + 1;
@@ -99,4 +97,3 @@ int ocra_eval_mt(const Robot* R, int N, const double* q, const double* tgt, int 
     pthread_mutex_unlock(&pool_call_mu);
     return threads;
 }
-"""

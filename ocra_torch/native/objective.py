@@ -1,0 +1,230 @@
+"""One robot and loss in the native kernel: batched evaluation, multi-start L-BFGS, sweeps, and
+the one-configuration evaluators of the per-frame solvers (buffers preallocated).
+
+Arrays are float64 on the CPU: joint values ``q`` (rad or m), sine variables ``z`` (the
+L-BFGS's: ``q = c + r sin z`` for a bounded joint), targets ``(..., TARGET_SIZE)`` (``layout``).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import weakref
+
+import numpy as np
+import torch
+
+from ..kinematics import FIXED
+from ..loss import LossConfig
+from ..robot import RobotModel
+from .chunks import run_chunks
+from .layout import LBFGS_INTS, ROBOT_FLOAT_HEADER, ROBOT_INT_HEADER, TARGET_SIZE, TERM_FIELDS, lbfgs_params, pack, target_vector
+from .loader import dptr, iptr, require
+
+# batched evaluations split over the C pool's threads from this many configurations per thread
+_MIN_PER_THREAD = 512
+_MAX_ITER = LBFGS_INTS.index("max_iter")
+
+
+def _f64(a) -> np.ndarray:
+    if isinstance(a, torch.Tensor):
+        a = a.detach().to("cpu", torch.float64).numpy()
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+_OBJECTS: "weakref.WeakKeyDictionary[object, dict]" = weakref.WeakKeyDictionary()
+
+
+def objective_for(model: RobotModel, cfg: LossConfig) -> "NativeObjective":
+    """The :class:`NativeObjective` of ``(model, cfg)``, built once per model and loss."""
+    per_model = _OBJECTS.setdefault(model.chain, {})
+    obj = per_model.get(cfg)
+    if obj is None:
+        obj = per_model[cfg] = NativeObjective(model, cfg)
+    return obj
+
+
+def _robot_arrays(model: RobotModel, cfg: LossConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The robot and loss as ``ocra_init``'s ``(ip, dp)`` (ocra.h)."""
+    spec = model.chain_spec
+    assert all(k == FIXED or k in (1, 2) for k in spec.kind)
+    chain = [model.frame_index(n) for n in model.chain_links]
+    C_ee = spec.C[-1]
+    A, b = spec.A, spec.b
+    identity = A.shape[0] == A.shape[1] and np.array_equal(A, np.eye(A.shape[0])) and not b.any()
+    bounded = model.bounded.cpu().numpy()
+    lo = np.where(bounded, model.lower_np, 0.0)  # continuous joints: q = z
+    hi = np.where(bounded, model.upper_np, 0.0)
+    ints = {
+        "nf": len(spec.kind), "nth": A.shape[0], "dof": model.dof, "m": len(chain), "identity": int(identity),
+        "has_cee": int(not np.array_equal(C_ee, np.eye(3))), "reference": int(cfg.kind == "reference"),
+    }  # fmt: skip
+    floats = {"alpha": cfg.alpha, "beta": cfg.beta, "gamma": cfg.gamma, "k": cfg.softmin_k_per_m, "p": cfg.softmin_power}
+    ip = np.concatenate([pack(ROBOT_INT_HEADER, ints, np.int32), spec.kind, spec.theta_index, chain, bounded]).astype(np.int32)
+    dp = np.concatenate([
+        pack(ROBOT_FLOAT_HEADER, floats, np.float64), spec.G.reshape(-1), spec.pt.reshape(-1), C_ee.T.reshape(-1),
+        A.reshape(-1), b, np.where(bounded, (lo + hi) / 2, 0.0), np.where(bounded, (hi - lo) / 2, 1.0),
+    ]).astype(np.float64)  # fmt: skip
+    return ip, dp
+
+
+class NativeObjective:
+    """One robot and loss in the native library: evaluation and multi-start L-BFGS."""
+
+    def __init__(self, model: RobotModel, cfg: LossConfig) -> None:
+        lib = require()
+        self._lib = lib
+        self._ip, self._dp = _robot_arrays(model, cfg)
+        self._robot = ctypes.create_string_buffer(lib.ocra_robot_size())
+        rc = lib.ocra_init(self._robot, iptr(self._ip), dptr(self._dp))
+        if rc != 0:
+            raise ValueError(
+                f"robot too large for the native kernel (code {rc}): {len(model.chain_spec.kind)} frames, {model.dof} DOF, "
+                f"{len(model.chain_links)} chain points (limits MAXF, MAXD, MAXM in csrc/ocra.h); use backend='torch'"
+            )
+        self.dof = model.dof
+
+    def evaluate(
+        self, q: np.ndarray, tgt: np.ndarray, threads: int | None = None, terms: bool = False
+    ) -> tuple[np.ndarray, np.ndarray] | tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``q`` ``(N, dof)``, ``tgt`` ``(N, TARGET_SIZE)`` or ``(TARGET_SIZE,)`` -> ``(L (N,), dL/dq (N, dof))``,
+        and with ``terms`` also ``(eps_s, eps_o, eps_ee)`` ``(N, 3)``."""
+        q = _f64(q).reshape(-1, self.dof)
+        tgt = _f64(tgt)
+        N = q.shape[0]
+        stride = 0 if tgt.ndim == 1 else TARGET_SIZE
+        f = np.empty(N)
+        g = np.empty((N, self.dof))
+        t = np.empty((N, len(TERM_FIELDS))) if terms else None
+        # split over threads in C (ocra_eval_mt: persistent workers)
+        n_threads = max(1, min(threads or torch.get_num_threads(), N // _MIN_PER_THREAD))
+        self._lib.ocra_eval_mt(self._robot, N, dptr(q), dptr(tgt), stride, dptr(f), dptr(g), dptr(t), n_threads)
+        return (f, g, t[:, :3]) if terms else (f, g)
+
+    def single(self) -> "SingleEval":
+        """A one-configuration evaluator with preallocated buffers (the SLSQP path)."""
+        return SingleEval(self)
+
+    def single_lbfgs(self, cfg) -> "SingleLbfgs":
+        """A one-start, one-target L-BFGS with preallocated buffers (the warm per-frame solve)."""
+        return SingleLbfgs(self, cfg)
+
+    def lbfgs(
+        self, tgt: np.ndarray, z0: np.ndarray, restart_at: list[int], z_restarts: np.ndarray | None, cfg, threads: int | None = None
+    ) -> tuple[np.ndarray, np.ndarray, int]:
+        """Multi-start L-BFGS in the sine variables: ``tgt`` ``(B, TARGET_SIZE)``, ``z0`` ``(B, K, dof)``,
+        ``z_restarts`` ``(R, B, K, dof)``; returns ``(z (B, K, dof), L (B, K), iterations)``."""
+        tgt = _f64(tgt)
+        z = _f64(z0).copy()
+        B, K, n = z.shape
+        f = np.empty((B, K))
+        ra = np.array(restart_at or [0], dtype=np.int32)
+        zr = _f64(z_restarts) if restart_at else np.zeros(1)
+        ip, dp = lbfgs_params(cfg, len(restart_at))
+        iters = np.zeros(B, dtype=np.int32)
+
+        def run(a: int, b: int) -> None:
+            zr_a = np.ascontiguousarray(zr[:, a:b]) if restart_at else zr  # (R, B, K, n): this chunk's frames
+            self._lib.ocra_lbfgs(
+                self._robot, b - a, K, dptr(tgt[a:]), dptr(z[a:]), dptr(f[a:]), iptr(ra), dptr(zr_a), b - a, iptr(ip), dptr(dp),
+                iptr(iters[a:]),
+            )  # fmt: skip
+
+        run_chunks(run, B, threads or torch.get_num_threads(), 1)
+        return z, f, int(iters.max()) if B else 0
+
+    def sweep(
+        self, tgt: np.ndarray, z: np.ndarray, f: np.ndarray, cfg, max_passes: int = 4, min_passes: int = 2,
+        settle_fraction: float = 0.02, threads: int | None = None, predecessor_only: bool = False,
+    ) -> list[int]:  # fmt: skip
+        """Propagate solutions along a sequence, in place: sweeps (forward, backward, ...) in which
+        each frame is re-solved from its own best ``z`` (T, dof) and its predecessor's, keeping the
+        lower loss ``f`` (T,); with ``predecessor_only`` from its predecessor's alone. After
+        ``min_passes``, stop once fewer than ``settle_fraction`` of the frames took their
+        predecessor's basin (``predecessor_only``: improved) in a sweep (at most ``max_passes``).
+        The sequence is cut into one piece per thread (sweeps do not cross the cuts). Returns, per
+        sweep, that count of frames."""
+        tgt = _f64(tgt)
+        T = z.shape[0]
+        ip, dp = lbfgs_params(cfg)
+        ip = np.append(ip, np.int32(predecessor_only))  # LIP_PRED_ONLY: one int after the L-BFGS ones
+        improved_per_pass: list[int] = []
+        for p in range(max_passes):
+            step = 1 if p % 2 == 0 else -1
+            counts: list[int] = []
+
+            def run(a: int, b: int, step=step) -> None:
+                counts.append(self._lib.ocra_sweep(self._robot, a, b, step, dptr(tgt), dptr(z), dptr(f), iptr(ip), dptr(dp)))
+
+            run_chunks(run, T, threads or torch.get_num_threads(), 64)
+            improved_per_pass.append(int(sum(counts)))
+            if p + 1 >= min_passes and improved_per_pass[-1] < settle_fraction * T:
+                break
+        return improved_per_pass
+
+
+class SingleEval:
+    """``loss_and_grad(q)`` and ``terms(q)`` for one configuration against one target, buffers
+    preallocated."""
+
+    def __init__(self, obj: NativeObjective) -> None:
+        self._obj = obj
+        self._lib = obj._lib
+        self._robot = obj._robot
+        self._q = np.zeros(obj.dof)
+        self._t = np.zeros(TARGET_SIZE)
+        self._f = np.zeros(1)
+        self._g = np.zeros(obj.dof)
+        self._terms = np.zeros(len(TERM_FIELDS))
+        self._pq, self._pt, self._pf, self._pg = dptr(self._q), dptr(self._t), dptr(self._f), dptr(self._g)
+        self._pterms = dptr(self._terms)
+
+    def set_target(self, s, e, h, t_xyzw) -> None:
+        """Shoulder, elbow, hand (m, 3 each) and the hand quaternion x y z w."""
+        target_vector(s, e, h, t_xyzw, out=self._t)
+
+    def set_packed_target(self, tgt) -> None:
+        """``tgt`` (TARGET_SIZE,): one frame's ``HumanFrames.packed()``."""
+        self._t[:] = tgt
+
+    def terms(self, q) -> tuple[float, float, float, float, float]:
+        """``q`` (dof,) -> ``(L, eps_s, eps_o, eps_ee, EE-to-hand distance in m)``."""
+        self._q[:] = q
+        self._lib.ocra_eval(self._robot, 1, self._pq, self._pt, 0, self._pf, self._pg, self._pterms)
+        return (float(self._f[0]), *(float(v) for v in self._terms))
+
+    def loss_and_grad(self, q) -> tuple[float, np.ndarray]:
+        """``q`` (dof,) -> ``(L, dL/dq (dof,))``."""
+        self._q[:] = q
+        self._lib.ocra_eval(self._robot, 1, self._pq, self._pt, 0, self._pf, self._pg, None)
+        return float(self._f[0]), self._g.copy()
+
+
+class SingleLbfgs:
+    """L-BFGS in the sine variables from one start against one target, no restarts: one kernel
+    call, buffers preallocated (the per-frame cost is the iterations, not the call)."""
+
+    def __init__(self, obj: NativeObjective, cfg) -> None:
+        self._lib = obj._lib
+        self._robot = obj._robot
+        self.dof = obj.dof
+        self._ip, self._dp = lbfgs_params(cfg)
+        self._t = np.zeros(TARGET_SIZE)
+        self._z = np.zeros(obj.dof)
+        self._f = np.zeros(1)
+        self._ra = np.zeros(1, dtype=np.int32)
+        self._zr = np.zeros(1)
+        self._it = np.zeros(1, dtype=np.int32)
+        self._args = (dptr(self._t), dptr(self._z), dptr(self._f), iptr(self._ra), dptr(self._zr))
+        self._pip, self._pdp, self._pit = iptr(self._ip), dptr(self._dp), iptr(self._it)
+
+    def set_target(self, tgt) -> None:
+        """``tgt`` (TARGET_SIZE,): a row of :func:`target_array`."""
+        self._t[:] = tgt
+
+    def solve(self, z0, max_iter: int) -> tuple[np.ndarray, float, int]:
+        """From ``z0`` (dof,), at most ``max_iter`` iterations: ``(z, L, iterations)``."""
+        self._z[:] = z0
+        self._ip[_MAX_ITER] = max_iter
+        pt, pz, pf, pra, pzr = self._args
+        self._lib.ocra_lbfgs(self._robot, 1, 1, pt, pz, pf, pra, pzr, 1, self._pip, self._pdp, self._pit)
+        return self._z.copy(), float(self._f[0]), int(self._it[0])
