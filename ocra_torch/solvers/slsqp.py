@@ -1,16 +1,15 @@
-"""SciPy SLSQP on one frame, with the analytic loss gradient: the reference-compatible solver.
+"""SciPy SLSQP on one frame, with the exact loss gradient: the reference-compatible solver.
 
-Reference behaviour (SPEC section 5): bounds = joint limits with ``keep_feasible``, warm
-start, maxiter 50 on a cold solve and 10 warm, ftol 1e-4; a non-finite loss becomes 1e6
-and non-finite gradient entries 0; a result is accepted when SLSQP succeeded or stopped
-on its iteration limit. Everything per robot and per target is built once.
+Reference behaviour (SPEC section 5): ``scipy.optimize.minimize(method="SLSQP", jac=True)``,
+bounds = joint limits with ``keep_feasible``, warm start, maxiter 50 on a cold solve and 10
+warm, ftol 1e-4; a non-finite loss becomes 1e6 and non-finite gradient entries 0; a result is
+accepted when SLSQP succeeded or stopped on its iteration limit. This module makes the same
+``minimize`` call (public API only); everything per robot and per target is built once.
 
-Speed: the loss and gradient come from the native kernels (``ocra_torch.native``: FK + loss +
-analytic gradient in C, ~3 us a call) or, where they cannot be built, ``ocra_torch.scalar_loss``
-(the same maths in plain Python floats); both give the tensor path's values to rounding
-(``evaluator="torch"`` uses ``ocra_loss`` under autograd instead). SLSQP runs through
-``slsqp_driver.slsqp_bounded`` (SciPy's SLSQP kernel with the iterates of ``minimize``,
-without its per-call wrappers; ``driver="minimize"`` calls ``minimize``).
+The loss and gradient come from the native kernel's one-configuration evaluator
+(``ocra_torch.native``: FK + loss + gradient in C, a few us a call) or, where it cannot be
+built (or with ``evaluator="torch"``), from the torch definition
+``ocra_torch.objective.loss_and_grad`` (autograd).
 """
 
 from __future__ import annotations
@@ -20,18 +19,19 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from scipy.optimize import Bounds, minimize
 
 from .. import native
 from ..human import HumanFrames
 from ..loss import LossConfig, LossTerms
+from ..objective import loss_and_grad as torch_loss_and_grad
 from ..objective import ocra_loss
 from ..robot import RobotModel
-from ..scalar_loss import ScalarObjective
-from .slsqp_driver import slsqp_bounded
 
 ITERATION_LIMIT = 9  # scipy SLSQP exit mode
 REFERENCE_FTOL = 1e-4
 EXACT_FTOL = 1e-6
+EVALUATORS = ("auto", "native", "torch")
 
 
 @dataclass(frozen=True)
@@ -44,10 +44,8 @@ class SlsqpConfig:
     keep_feasible: bool = True
     accept_iteration_limit: bool = True
     nonfinite_loss: float = 1e6
-    # "auto": native (C) kernels where they build, else "scalar" (plain-Python analytic gradient);
-    # "torch": ocra_loss under autograd (the former path)
+    # "auto": the native (C) kernel where it builds, else "torch" (objective.loss_and_grad, autograd)
     evaluator: str = "auto"
-    driver: str = "lean"  # "lean" (slsqp_driver, SciPy's kernel) | "minimize" (scipy.optimize.minimize)
 
     def ftol_for(self, loss_kind: str) -> float:
         """The ``ftol`` a solve of this loss kind uses (``ftol=None``: by the kind)."""
@@ -56,10 +54,8 @@ class SlsqpConfig:
         return REFERENCE_FTOL if loss_kind == "reference" else EXACT_FTOL
 
     def __post_init__(self) -> None:
-        if self.evaluator not in ("auto", "native", "scalar", "torch"):
-            raise ValueError(f"evaluator must be 'auto', 'native', 'scalar' or 'torch', got {self.evaluator!r}")
-        if self.driver not in ("lean", "minimize"):
-            raise ValueError(f"driver must be 'lean' or 'minimize', got {self.driver!r}")
+        if self.evaluator not in EVALUATORS:
+            raise ValueError(f"evaluator must be one of {EVALUATORS}, got {self.evaluator!r}")
 
 
 @dataclass(frozen=True)
@@ -84,49 +80,55 @@ class SlsqpSolver:
         lo = np.where(np.isfinite(self.model.lower_np), self.model.lower_np, -np.inf)
         hi = np.where(np.isfinite(self.model.upper_np), self.model.upper_np, np.inf)
         self._lo, self._hi = lo, hi
+        # Built once: minimize takes a Bounds object as it is; the options per budget are reused.
+        self._bounds = Bounds(lo, hi, keep_feasible=cfg.keep_feasible)
+        self._options: dict[int, dict] = {}
         ev = cfg.evaluator
         if ev == "auto":
-            ev = "native" if native.available() else "scalar"
+            ev = "native" if native.available() else "torch"
         self.evaluator = ev
-        self._objective = native.NativeObjective(self.model, loss).single() if ev == "native" else ScalarObjective(self.model, loss)
-        z3 = torch.zeros(3, dtype=torch.float64)
-        self._target = HumanFrames(z3.clone(), z3.clone(), z3.clone(), torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=torch.float64))
-        self._q = torch.zeros(self.model.dof, dtype=torch.float64)
+        self._native = native.objective_for(self.model, loss).single() if ev == "native" else None
+        # torch evaluator: the target as flat (1, 3) x 3 and (1, 4) views of one (1, 13) buffer
+        self._target_buf = torch.zeros(1, 13, dtype=torch.float64)
+        self._target_buf[0, 12] = 1.0
+        self._flat_target = tuple(self._target_buf[:, a:b] for a, b in ((0, 3), (3, 6), (6, 9), (9, 13)))
 
     def set_target(self, target: HumanFrames) -> None:
-        """Copy one frame (batch shape ``()``) into the preallocated target tensors."""
+        """Make one frame (batch shape ``()``) the target of later ``loss_and_grad`` calls."""
         if target.batch_shape != torch.Size([]):
             raise ValueError(f"SlsqpSolver solves one frame; got batch shape {tuple(target.batch_shape)}")
         fields = (target.p_shoulder_m, target.p_elbow_m, target.p_hand_m, target.quat_hand_xyzw)
-        self._objective.set_target(*(a.tolist() for a in fields))
-        if self.evaluator == "torch":
-            with torch.no_grad():
-                for mine, theirs in zip((self._target.p_shoulder_m, self._target.p_elbow_m, self._target.p_hand_m, self._target.quat_hand_xyzw), fields):
-                    mine.copy_(theirs)
+        if self._native is not None:
+            self._native.set_target(*(a.tolist() for a in fields))  # lists: a few us, a torch.cat ~20 us
+        else:
+            with torch.no_grad():  # a target that requires a gradient must not make the buffer part of a graph
+                for mine, theirs in zip(self._flat_target, fields):
+                    mine[0].copy_(theirs)
 
     def loss_and_grad(self, x: np.ndarray) -> tuple[float, np.ndarray]:
-        """Loss and gradient at ``x`` against the current target, sanitised as the reference does."""
-        if self.evaluator == "torch":
-            fv, gn = self._torch_loss_and_grad(x)
+        """Loss and gradient ``(dof,)`` at ``x`` ``(dof,)`` rad against the current target,
+        sanitised as the reference does."""
+        if self._native is not None:
+            fv, gn = self._native.loss_and_grad(x)
         else:
-            fv, gn = self._objective.loss_and_grad(x)
+            q = torch.from_numpy(np.asarray(x, dtype=np.float64)).reshape(1, -1)
+            terms, g = torch_loss_and_grad(self.model, q, self._flat_target, self.loss_cfg)
+            fv, gn = float(terms.total[0]), g[0].numpy()
         if not math.isfinite(fv):
             fv = self.cfg.nonfinite_loss
-        return fv, np.where(np.isfinite(gn), gn, 0.0)
-
-    def _torch_loss_and_grad(self, x: np.ndarray) -> tuple[float, np.ndarray]:
-        q = self._q
-        with torch.no_grad():
-            q.copy_(torch.from_numpy(np.asarray(x, dtype=np.float64)))
-        q.requires_grad_(True)
-        f = ocra_loss(self.model, q, self._target, self.loss_cfg).total
-        (g,) = torch.autograd.grad(f, q)
-        q.requires_grad_(False)
-        return float(f.detach()), g.numpy()
+        if not math.isfinite(gn.sum()):  # a non-finite entry makes the sum non-finite (an overflow only costs the check)
+            gn = np.where(np.isfinite(gn), gn, 0.0)
+        return fv, gn
 
     def terms(self, q_rad: np.ndarray, target: HumanFrames) -> LossTerms:
         with torch.no_grad():
             return ocra_loss(self.model, torch.as_tensor(q_rad, dtype=torch.float64), target.to(torch.float64, "cpu"), self.loss_cfg)
+
+    def _options_for(self, maxiter: int) -> dict:
+        opts = self._options.get(maxiter)
+        if opts is None:
+            opts = self._options[maxiter] = {"maxiter": maxiter, "ftol": self.ftol}
+        return opts
 
     def solve(self, target: HumanFrames, q0_rad, warm: bool = True, maxiter: int | None = None) -> SlsqpResult:
         """Solve one frame from ``q0_rad`` (clipped into the bounds), the warm or cold budget."""
@@ -134,7 +136,9 @@ class SlsqpSolver:
         x0 = np.clip(np.asarray(q0_rad, dtype=np.float64), self._lo, self._hi)
         it = maxiter if maxiter is not None else (self.cfg.maxiter_warm if warm else self.cfg.maxiter_cold)
         # self.loss_and_grad is looked up here, per call (tests replace it on an instance).
-        res = slsqp_bounded(self.loss_and_grad, x0, self._lo, self._hi, it, self.ftol, lean=self.cfg.driver == "lean")
-        accepted = res.success or (self.cfg.accept_iteration_limit and res.status == ITERATION_LIMIT)
-        accepted = accepted and bool(np.all(np.isfinite(res.x)))
-        return SlsqpResult(res.x, res.fun, accepted, res.status, res.message, res.nfev, res.nit)
+        res = minimize(self.loss_and_grad, x0, jac=True, method="SLSQP", bounds=self._bounds, options=self._options_for(it))
+        x = np.asarray(res.x, dtype=np.float64)
+        status = int(res.status)
+        accepted = bool(res.success) or (self.cfg.accept_iteration_limit and status == ITERATION_LIMIT)
+        accepted = accepted and bool(np.all(np.isfinite(x)))
+        return SlsqpResult(x, float(res.fun), accepted, status, str(res.message), int(res.nfev), int(res.nit))
