@@ -8,9 +8,10 @@ score alike, and a warm start never leaves the basin it began in. ``sequence`` m
    loss; a transition costs ``w_speed`` times the mean squared joint speed as a fraction of
    the URDF velocity limit, plus ``w_violation`` per unit by which the fastest joint exceeds
    its limit. The path of least total cost is both good and continuous.
-2. :func:`refine_path`: joint L-BFGS over the whole chunk of the sum of the frame losses,
-   the same speed term and a steep hinge on speeds above ``refine_speed_fraction`` of the
-   limit, from the selected path; joint limits by the sine reparametrisation.
+2. :func:`refine_path`: joint L-BFGS (``solvers.lbfgs_step``, one problem) over the whole
+   chunk of the sum of the frame losses, the same speed term and a steep hinge on speeds above
+   ``refine_speed_fraction`` of the limit, from the selected path; joint limits by the sine
+   reparametrisation (``solvers.reparam``).
 3. :func:`enforce_velocity`: a forward pass that clips each step to the velocity limit, so
    no step exceeds it whatever the optimiser did (a no-op when it already holds).
 
@@ -21,15 +22,20 @@ Frames without a target (NaN) are gaps: the step across a gap may take the gap's
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import Callable
 
 import numpy as np
 import torch
 
+from .. import native
 from ..human import HumanFrames
 from ..loss import LossConfig
-from ..objective import ocra_loss
+from ..objective import flat_targets, loss_and_grad
 from ..robot import RobotModel
+from ..solvers.lbfgs import LbfgsConfig
+from ..solvers.lbfgs_step import LbfgsStep
+from ..solvers.reparam import START_MARGIN, Reparam
 
 
 @dataclass(frozen=True)
@@ -37,7 +43,10 @@ class SequenceConfig:
     w_speed: float = 1e-4  # per mean squared (speed / limit): a tie-breaker between near-equal branches
     w_violation: float = 1.0  # per unit of (speed / limit - 1) of the fastest joint, in the selection
     refine: bool = True
-    refine_iters: int = 100  # L-BFGS iterations per hinge weight
+    # L-BFGS iterations (one evaluation each) per hinge weight. On the motion clips 300 gave a
+    # lower objective, mean loss and EE error than the former strong-Wolfe refinement with 100
+    # (docs/offline.md, "Throughput"); 100 ended from 1 % below to 4 % above it.
+    refine_iters: int = 300
     refine_speed_fraction: float = 0.95  # the hinge starts here, so the refined path keeps a margin
     w_hinge: tuple[float, ...] = (1.0, 10.0, 100.0)  # squared-hinge weights, in turn (continuation)
     velocity_scale: float = 1.0  # limits are scale * URDF joint velocity
@@ -153,6 +162,49 @@ def unwrap_path(q_rad: np.ndarray, continuous: np.ndarray, q_prev: np.ndarray | 
     return q
 
 
+# The refinement's L-BFGS (one problem of T x dof variables); the iterations per hinge weight
+# are SequenceConfig.refine_iters. History 10 as the former torch.optim.LBFGS refinement had;
+# 5 and 20 gave the same objective to +-2 % on the motion clips (100 iterations).
+REFINE_LBFGS = LbfgsConfig(num_starts=1, history=10, restart_every=0, check_every=1)
+
+
+def frame_losses(model: RobotModel, targets: HumanFrames, loss: LossConfig) -> Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]:
+    """``q (T, dof) -> (L (T,), dL/dq (T, dof))`` of the frames of ``targets`` ``(T,)``: the native
+    kernel on a float64 CPU model where it builds, else the torch objective under autograd."""
+    if model.device.type == "cpu" and model.dtype == torch.float64 and native.available():
+        obj = native.objective_for(model, loss)
+        tgt = native.target_array(targets)
+
+        def native_eval(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            f, g = obj.evaluate(q.numpy(), tgt)
+            return torch.from_numpy(f), torch.from_numpy(g)
+
+        return native_eval
+    tg = flat_targets(targets, targets.batch_shape, targets.batch_shape[0])
+
+    def torch_eval(q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        terms, g = loss_and_grad(model, q, tg, loss)
+        return terms.total, g
+
+    return torch_eval
+
+
+def speed_penalty(
+    q_rad: torch.Tensor, anchor: torch.Tensor | None, v_dt: torch.Tensor, w_speed: float, w_hinge: float, fraction: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``w_speed sum_t mean_j s^2 + w_hinge sum relu(|s| - fraction)^2`` and its gradient ``(T, dof)``
+    in ``q_rad`` ``(T, dof)``, ``s`` the steps of ``[anchor; q_rad]`` over ``v_dt`` (velocity limit
+    x step time, one row per step): each step's joint speed as a fraction of its limit."""
+    seq = q_rad if anchor is None else torch.cat([anchor, q_rad])
+    s = torch.diff(seq, dim=0) / v_dt
+    over = torch.relu(s.abs() - fraction)
+    f = w_speed * (s * s).mean(-1).sum() + w_hinge * (over * over).sum()
+    g_step = ((2 * w_speed / s.shape[-1]) * s + (2 * w_hinge) * over * torch.sign(s)) / v_dt
+    zero = torch.zeros_like(seq[:1])
+    g_seq = torch.cat([zero, g_step]) - torch.cat([g_step, zero])  # a step is seq[t] - seq[t-1]
+    return f, g_seq if anchor is None else g_seq[1:]
+
+
 def refine_path(
     model: RobotModel,
     targets: HumanFrames,
@@ -166,11 +218,13 @@ def refine_path(
     """Joint refinement of a chunk's valid frames ``(T, dof)`` (targets batch ``(T,)``).
 
     Minimises sum_t loss_t(q_t) + w_speed sum mean (speed/limit)^2 + w_hinge sum relu(speed/limit - f)^2
-    over the whole chunk at once, ``q_prev`` (the last committed frame) fixed. The result
-    lies within the joint limits; a step that ends worse than the start is not taken.
+    over the whole chunk at once (one L-BFGS problem in the sine variables of all T x dof
+    joints, ``lbfgs_step.LbfgsStep``), ``q_prev`` (the last committed frame) fixed, for each
+    ``cfg.w_hinge`` in turn from the previous result. The result lies within the joint limits
+    and its objective (at the last hinge weight) is never above that of ``q_init_rad``.
     """
     kw = dict(dtype=model.dtype, device=model.device)
-    q0 = q_init_rad.to(**kw)
+    q0 = model.clamp(q_init_rad.to(**kw))
     T, n = q0.shape
     if T == 0:
         return q0
@@ -181,47 +235,37 @@ def refine_path(
         anchor = torch.as_tensor(q_prev, **kw)[None]
         prev_dt = torch.as_tensor([float(t_s[0]) - float(t_prev)], **kw)
     dt = torch.diff(t) if anchor is None else torch.cat([prev_dt, torch.diff(t)])
-    dt = dt.clamp(min=1e-9)[:, None]
+    v_dt = v * dt.clamp(min=1e-9)[:, None]
+    rp = Reparam(model)
+    frames = frame_losses(model, targets.to(**kw), loss)
 
-    b = model.bounded
-    c = torch.where(b, (model.lower + model.upper) / 2, torch.zeros_like(model.lower))
-    r = torch.where(b, (model.upper - model.lower) / 2, torch.ones_like(model.lower))
-    to_q = lambda z: torch.where(b, c + r * torch.sin(z), z)  # noqa: E731
-    u = ((q0 - c) / r).clamp(-1 + 1e-12, 1 - 1e-12)
-    z0 = torch.where(b, torch.asin(u), q0)
-    tgt = targets.to(**kw)
+    def evaluate_at(w_hinge: float):
+        def evaluate(z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:  # (1, T n) -> (1,), (1, T n)
+            zq = z.view(T, n)
+            q = rp.q(zq)
+            f_frames, g_frames = frames(q)
+            f_speed, g_speed = speed_penalty(q, anchor, v_dt, cfg.w_speed, w_hinge, cfg.refine_speed_fraction)
+            return (f_frames.sum() + f_speed).reshape(1), rp.grad_z(g_frames + g_speed, zq).reshape(1, T * n)
 
-    def objective(z: torch.Tensor, w_hinge: float) -> torch.Tensor:
-        q = to_q(z)
-        f = ocra_loss(model, q, tgt, loss).total.sum()
-        seq = q if anchor is None else torch.cat([anchor, q])
-        speed = torch.diff(seq, dim=0).abs() / (v * dt)
-        f = f + cfg.w_speed * (speed**2).mean(-1).sum()
-        return f + w_hinge * (torch.relu(speed - cfg.refine_speed_fraction) ** 2).sum()
+        return evaluate
 
-    z_best = z0
+    lbfgs = replace(REFINE_LBFGS, max_iter=cfg.refine_iters)
+    z_start = rp.z(q0).reshape(1, T * n)  # q0 (to rounding)
+    # The iteration starts START_MARGIN inside any limit a joint sits on (at the limit dq/dz = 0:
+    # the joint could never leave it); the result is still compared with q0 itself.
+    z_best = rp.z(q0, START_MARGIN).reshape(1, T * n)
     for w in cfg.w_hinge:
-        with torch.no_grad():
-            f0 = float(objective(z_best, w))
-        z = z_best.clone().requires_grad_(True)
-        opt = torch.optim.LBFGS(
-            [z], lr=1.0, max_iter=cfg.refine_iters, history_size=10, line_search_fn="strong_wolfe",
-            tolerance_grad=1e-12, tolerance_change=1e-15,
-        )
-
-        def closure():
-            opt.zero_grad()
-            f = objective(z, w)
-            f.backward()
-            return f
-
-        with torch.enable_grad():
-            opt.step(closure)
-        with torch.no_grad():
-            f1 = objective(z, w)
-        if torch.isfinite(f1) and float(f1) <= f0:  # never accept a worse path
-            z_best = z.detach()
-    return model.clamp(to_q(z_best))
+        step = LbfgsStep(evaluate_at(w), lbfgs)
+        st0 = step.start(z_best)
+        st, _ = step.run(st0, lbfgs.max_iter, lbfgs.check_every)
+        if bool(torch.isfinite(st.f).all()) and float(st.f[0]) <= float(st0.f[0]):  # never accept a worse path
+            z_best = st.z
+    # Each round ends no worse than it started at its own weight; the path returned is also no
+    # worse than q0 at the final (steepest) weight, or it is q0.
+    evaluate = evaluate_at(cfg.w_hinge[-1] if cfg.w_hinge else 0.0)
+    if not float(evaluate(z_best)[0][0]) <= float(evaluate(z_start)[0][0]):
+        return q0  # itself: q(z(q0)) differs from q0 by rounding
+    return model.clamp(rp.q(z_best.view(T, n)))
 
 
 def retime(

@@ -9,13 +9,13 @@ import pytest
 import torch
 
 from ocra_torch import native
-from ocra_torch.bench_workloads import stream_q
+from ocra_torch.bench.quality import errors
+from ocra_torch.bench.workloads import stream_q
 from ocra_torch.objective import fk_targets
-from ocra_torch.quality import errors
 from ocra_torch.retargeter import predict_start
 from ocra_torch.robots import load_robot
 from ocra_torch.solvers.lbfgs import LbfgsConfig
-from ocra_torch.solvers.lbfgs_step import START_MARGIN, Reparam
+from ocra_torch.solvers.reparam import START_MARGIN, Reparam
 from ocra_torch.solvers.lbfgs_warm import WARM_LBFGS, WarmLbfgs
 
 needs_native = pytest.mark.skipif(not native.available(), reason=f"native kernels unavailable: {native.error()}")

@@ -1,12 +1,9 @@
 """Batched multi-start L-BFGS: B frames x K starts solved at once, each its own problem.
 
-Joint limits, two ways (``LbfgsConfig.bounds``):
-- ``sine`` (default): a joint with limits [lo, hi] is ``q = c + r sin(z)`` with
-  ``c = (lo + hi)/2``, ``r = (hi - lo)/2``, so every iterate lies within the limits and the
-  problem in ``z`` is unconstrained and smooth; continuous joints use ``q = z``.
-- ``project``: iterate on q, clip each trial point into the box, and hold the variables
-  that sit on a bound with the gradient pointing outward (an active-set projected L-BFGS).
-Either way the returned solutions lie within the limits (a final clamp removes rounding).
+Joint limits by the sine reparametrisation (``reparam.Reparam``): a joint with limits
+[lo, hi] is ``q = c + r sin(z)``, so every iterate lies within the limits and the problem in
+``z`` is unconstrained and smooth; continuous joints use ``q = z``. The returned solutions lie
+within the limits (a final clamp removes rounding).
 
 Multi-start: the K starts of a frame run side by side; every ``restart_every`` iterations a
 start that has stalled (relative progress below ``restart_progress``) in a worse basin than
@@ -19,8 +16,8 @@ A trial step that fails the Armijo condition (or gives a non-finite loss) is rej
 and the step shrinks; one evaluation (loss + gradient) per iteration.
 
 Backends (``LbfgsConfig.backend``, docs/solvers.md): the native C kernels (default for float64
-on the CPU), the eager tensor loop (``lbfgs_step``, any device), or the tensor loop through
-``torch.compile`` (``lbfgs_soa``). ``sweep_refine`` propagates solutions along a sequence.
+on the CPU) or the tensor iteration ``lbfgs_step.LbfgsStep`` on the OCRA objective (any device
+and dtype). ``sweep_refine`` propagates solutions along a sequence.
 """
 
 from __future__ import annotations
@@ -32,17 +29,15 @@ import numpy as np
 import torch
 
 from .. import native
-from ..compiled import compile_available, compiled_step
-from ..fused import flat_targets
 from ..human import HumanFrames
 from ..loss import LossConfig, LossTerms
-from ..objective import ocra_loss
+from ..objective import flat_targets, ocra_loss
 from ..robot import RobotModel
-from .lbfgs_soa import SoaEngine
-from .lbfgs_step import START_MARGIN, EagerEngine, LbfgsStep, Reparam
+from .lbfgs_step import LbfgsStep
+from .reparam import START_MARGIN, Reparam, ocra_evaluate
 
 
-BACKENDS = ("auto", "torch", "compile", "native")
+BACKENDS = ("auto", "torch", "native")
 
 
 @dataclass(frozen=True)
@@ -57,14 +52,11 @@ class LbfgsConfig:
     backtrack: float = 0.3  # step shrink factor after a rejected trial
     initial_step: float = 0.1  # length in z of the first (steepest-descent) step
     check_every: int = 10  # early-exit check period on the CPU; 0 disables it
-    bounds: str = "sine"  # "sine" (reparametrisation) or "project" (projected active-set L-BFGS)
     restart_every: int = 20  # re-seed stalled starts worse than their frame's best; 0 disables it
     restart_progress: float = 1e-2  # "stalled": relative loss decrease over the period below this
     seed: int = 0  # seeds the random starts: same seed, same result
-    # "auto": the native C kernels (ocra_torch.native) for float64 on the CPU with sine bounds,
-    # else "torch"; "torch": eager tensor iteration (any device and dtype); "compile": the
-    # tensor iteration through torch.compile (minutes to compile, once per robot and loss);
-    # "native": the C kernels (float64 CPU, sine bounds).
+    # "auto": the native C kernels (ocra_torch.native) for float64 on the CPU, else "torch";
+    # "torch": the tensor iteration (lbfgs_step, any device and dtype); "native": the C kernels.
     backend: str = "auto"
 
     def __post_init__(self) -> None:
@@ -84,9 +76,6 @@ class MultiStartResult:
     loss_all: torch.Tensor  # (B, K) final loss of every start
     q_all: torch.Tensor | None  # (B, K, dof) when requested
     iterations: int
-
-
-_Reparam = Reparam  # the name this module used before lbfgs_step existed
 
 
 def make_starts(
@@ -125,16 +114,14 @@ def make_starts(
 
 def resolve_backend(cfg: LbfgsConfig, model: RobotModel) -> str:
     """The backend ``cfg.backend`` means for ``model`` ("auto" resolved; "native" checked)."""
-    native_ok = model.device.type == "cpu" and model.dtype == torch.float64 and cfg.bounds == "sine"
+    native_ok = model.device.type == "cpu" and model.dtype == torch.float64
     if cfg.backend == "auto":
         return "native" if native_ok and native.available() else "torch"
     if cfg.backend == "native":
         if not native_ok:
-            raise ValueError("backend='native' needs a float64 CPU model and bounds='sine'")
+            raise ValueError(f"backend='native' needs a float64 CPU model, got {model.dtype} on {model.device}: use backend='torch'")
         if not native.available():
             raise ValueError(f"backend='native': the native kernels are unavailable ({native.error()})")
-    if cfg.backend == "compile" and not compile_available():
-        return "torch"
     return cfg.backend
 
 
@@ -160,50 +147,39 @@ def lbfgs_multistart(
     tgt = target.unsqueeze(1)  # (B, 1) broadcasts over starts
     N = B * K
     n = model.dof
-    tg = flat_targets(tgt, torch.Size([B, K]), N)
-    project = cfg.bounds == "project"
-    rp = Reparam(model, sine=not project)
-    backend = resolve_backend(cfg, model)
+    rp = Reparam(model)
     every = cfg.restart_every
     restart_at = [k for k in range(every, cfg.max_iter - every + 1, every)] if every and K > 1 else []
-    if backend == "native":
+    if resolve_backend(cfg, model) == "native":
         return _native_multistart(model, target, loss, cfg, q0, rp, gen, restart_at, return_all)
-    if backend == "compile" and not project:
-        engine = SoaEngine(model, loss, cfg, tg)
-    elif backend == "compile":
-        key = ("lbfgs", loss, project, cfg.history, cfg.c1, cfg.backtrack, cfg.ftol_rel, cfg.ftol_abs, cfg.gtol, cfg.initial_step)
-        step = LbfgsStep(model, loss, cfg, project)
-        engine = EagerEngine(model, loss, cfg, tg, run=compiled_step(model.chain, key, lambda: step))
-    else:
-        engine = EagerEngine(model, loss, cfg, tg)
+    step = LbfgsStep(ocra_evaluate(model, loss, flat_targets(tgt, torch.Size([B, K]), N), rp), cfg)
 
-    st = engine.start(rp.z(q0, START_MARGIN).reshape(N, n))
-    f_mark = engine.f(st).clone()
+    st = step.start(rp.z(q0, START_MARGIN).reshape(N, n))
+    f_mark = st.f.clone()
     # Random restarts are drawn before the loop: no host-to-device copy inside it.
     z_restarts = rp.z(model.random_q(N * len(restart_at), gen), START_MARGIN).view(len(restart_at), N, n) if restart_at else None
     used = 0  # restarts done
     check = cfg.check_every > 0 and model.device.type == "cpu"
     it = 0
     for it in range(1, cfg.max_iter + 1):
-        st = engine.step(st)
+        st = step(st)
         # On the CPU, once every start has stopped, the next restart comes at once.
-        idle = check and it % cfg.check_every == 0 and not bool(engine.active(st).any())
+        idle = check and it % cfg.check_every == 0 and not bool(st.active.any())
         if used < len(restart_at) and (it == restart_at[used] or idle):
             # Starts stuck in a worse basin than their frame's best get a fresh random start.
-            f = engine.f(st)
+            f = st.f
             fb = f.view(B, K).min(dim=1).values
             worse = (f.view(B, K) > fb[:, None] + 1e-12 + 1e-6 * fb.abs()[:, None]).reshape(-1)
             stalled = (f_mark - f) <= cfg.restart_progress * f_mark.abs()
             redo = (worse & stalled) | ~torch.isfinite(f)
-            st = engine.restart(st, redo, z_restarts[used])
+            st = step.restart(st, redo, z_restarts[used])
             used += 1
-            f_mark = engine.f(st).clone()
+            f_mark = st.f.clone()
             idle = idle and not bool(redo.any())  # (idle is only ever True on the CPU)
         if idle:
             break
-    z = engine.z_rows(st)
 
-    q_all = model.clamp(rp.q(z)).view(B, K, n)
+    q_all = model.clamp(rp.q(st.z)).view(B, K, n)
     with torch.no_grad():
         terms_all = ocra_loss(model, q_all, tgt, loss)
     loss_all = torch.nan_to_num(terms_all.total, nan=math.inf)

@@ -1,28 +1,30 @@
-"""One iteration of the batched L-BFGS of ``ocra_torch.solvers.lbfgs``, as a pure tensor function.
+"""The torch L-BFGS: N independent problems as rows, one masked, sync-free iteration at a time.
 
-``LbfgsStep(...)(state, targets) -> state`` has no Python control flow that depends on data and no
-host synchronisation, so the whole iteration (two-loop recursion, trial point, fused loss +
-gradient, Armijo test, history update) can be compiled by ``torch.compile`` into a few fused
-kernels, and captured in a CUDA graph on a GPU. The curvature history is ordered newest first
-and shifted by one slot per iteration (instead of a ring buffer with a moving pointer), so
-every iteration is the same computation.
+``LbfgsStep(evaluate, cfg)`` minimises ``evaluate(z (N, n)) -> (f (N,), g (N, n))`` row by row
+(row i's value and gradient may depend only on row i of ``z``). One evaluation per iteration:
+the trial step ``z + alpha d`` (``d`` from the two-loop recursion) is accepted when it meets the
+Armijo condition and is finite, else ``alpha`` shrinks by ``cfg.backtrack`` (a backtracking line
+search spread over iterations). Every update is a masked tensor operation, so an iteration has
+no data-dependent Python control flow and no host synchronisation (on a GPU the loop runs
+without a sync). The curvature history is newest first and shifted by one slot per iteration
+(no ring-buffer pointer), so every iteration is the same computation.
 
-Per problem (``N`` = frames x starts rows): ``z`` the variables (sine reparametrisation of the
-joint limits, or the joints themselves in ``project`` mode), ``f``/``g`` loss and gradient at
-``z``, ``S``/``Y``/``rho`` the history ``(M, N, n)`` / ``(M, N)`` (empty slots have ``rho = 0``),
-``gamma`` the initial inverse-Hessian scale, ``alpha`` the step length, ``active`` still iterating.
+The OCRA problem is one such ``evaluate`` (``reparam.ocra_evaluate``); the sequence refinement
+(``offline.sequence.refine_path``) is another. The native C kernels run the same iteration
+(``ocra_torch.native``), tested iterate for iterate against this one.
+
+State per row: ``z`` the variables, ``f``/``g`` value and gradient at ``z``, ``S``/``Y``/``rho``
+the history ``(M, N, n)`` / ``(M, N)`` (empty slots have ``rho = 0``), ``gamma`` the initial
+inverse-Hessian scale, ``alpha`` the step length, ``active`` still iterating.
 """
 
 from __future__ import annotations
 
-import math
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import torch
 
-from ..fused import loss_and_grad
-from ..loss import LossConfig
-from ..robot import RobotModel
+Evaluate = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
 
 
 class LbfgsState(NamedTuple):
@@ -37,92 +39,78 @@ class LbfgsState(NamedTuple):
     active: torch.Tensor  # (N,) bool
 
 
-# Starts on a joint limit are moved this fraction of the half range inside it (Reparam.z).
-# Measured with the warm L-BFGS (30 iterations) on a 300-frame stream that holds joints on
-# their limits (rx200 / panda): without it the EE ends 167 / 452 mm off (median), joints frozen
-# on the limits; with 1e-2, 0.010 / 0.13 mm (p95 0.11 / 0.73 mm). 1e-3 still froze joints
-# leaving a limit (rx200 shoulder: 14 mm off after 100 iterations, 0.1 rad from its limit).
-START_MARGIN = 1e-2
-
-
-class Reparam:
-    """q = c + r sin(z) on bounded joints, q = z on continuous ones (or q = z everywhere)."""
-
-    def __init__(self, model: RobotModel, sine: bool = True) -> None:
-        b = model.bounded if sine else torch.zeros_like(model.bounded)
-        self.bounded = b
-        self.c = torch.where(b, (model.lower + model.upper) / 2, torch.zeros_like(model.lower))
-        self.r = torch.where(b, (model.upper - model.lower) / 2, torch.ones_like(model.lower))
-
-    def q(self, z: torch.Tensor) -> torch.Tensor:
-        return torch.where(self.bounded, self.c + self.r * torch.sin(z), z)
-
-    def grad_z(self, g_q: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-        """``dL/dz`` from ``dL/dq`` (the chain rule in the order autograd applies it)."""
-        return torch.where(self.bounded, (g_q * self.r) * torch.cos(z), g_q)
-
-    def z(self, q: torch.Tensor, margin: float = 0.0) -> torch.Tensor:
-        """``z`` of ``q``; ``margin`` (a fraction of the half range) moves a ``q`` on a limit that
-        far inside it. A start exactly on a limit sits on the flat top of the sine, where
-        ``dq/dz = 0``: that joint would never move off the limit (``START_MARGIN``)."""
-        one = 1.0 - margin
-        u = ((q - self.c) / torch.where(self.r > 0, self.r, torch.ones_like(self.r))).clamp(-one, one)
-        return torch.where(self.bounded, torch.asin(u), q)
-
-
 class LbfgsStep:
-    """The iteration for one robot, loss and solver setting; call with a state and flat targets."""
+    """The iteration for one objective and setting.
 
-    def __init__(self, model: RobotModel, loss: LossConfig, cfg, project: bool) -> None:
-        self.model, self.loss, self.cfg, self.project = model, loss, cfg, project
-        self.rp = Reparam(model, sine=not project)
-        self.lo = torch.where(model.bounded, model.lower, torch.full_like(model.lower, -math.inf))
-        self.hi = torch.where(model.bounded, model.upper, torch.full_like(model.upper, math.inf))
+    ``cfg`` needs ``history``, ``c1``, ``backtrack``, ``initial_step``, ``ftol_rel``, ``ftol_abs``
+    and ``gtol`` (an ``LbfgsConfig``). ``f_min``: a lower bound of every row's objective (0 for
+    the OCRA loss, reached at an exact match; ``None`` when none is known). A row stops when
+    ``max |g| < gtol``, ``f <= f_min + ftol_abs``, an accepted step gains less than
+    ``ftol_rel |f| + ftol_abs``, or even steepest descent cannot make progress.
+    """
 
-    def evaluate(self, z: torch.Tensor, tg: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, torch.Tensor]:
-        """Loss ``(N,)`` and gradient with respect to ``z`` ``(N, n)``."""
-        terms, g_q = loss_and_grad(self.model, self.rp.q(z), tg, self.loss)
-        return terms.total, self.rp.grad_z(g_q, z)
+    def __init__(self, evaluate: Evaluate, cfg, f_min: float | None = 0.0) -> None:
+        self.evaluate, self.cfg, self.f_min = evaluate, cfg, f_min
 
     def initial_gamma(self, f: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
-        # Before any curvature pair: the step 2 f / |g|^2 along -g (exact for a quadratic
-        # whose minimum is 0, which an exact match is), at most ``initial_step`` long.
+        # Before any curvature pair: the step 2 (f - f_min) / |g|^2 along -g (exact for a
+        # quadratic whose minimum is f_min, as at an exact match), at most ``initial_step`` long.
         gg = (g * g).sum(-1).clamp(min=1e-300)
-        return torch.minimum(2 * f.clamp(min=0) / gg, self.cfg.initial_step / gg.sqrt())
+        longest = self.cfg.initial_step / gg.sqrt()
+        if self.f_min is None:
+            return longest.expand_as(f)
+        gap = f - self.f_min
+        return torch.where(gap > 0, torch.minimum(2 * gap / gg, longest), longest)
 
-    def __call__(self, st: LbfgsState, tg: tuple[torch.Tensor, ...]) -> LbfgsState:
+    def start(self, z: torch.Tensor) -> LbfgsState:
+        """The state at ``z`` ``(N, n)``: one evaluation, empty history; rows with a non-finite
+        value start inactive."""
+        f, g = self.evaluate(z)
+        M, (N, n) = self.cfg.history, z.shape
+        kw = dict(dtype=z.dtype, device=z.device)
+        return LbfgsState(
+            z, f, g, torch.zeros(M, N, n, **kw), torch.zeros(M, N, n, **kw), torch.zeros(M, N, **kw),
+            self.initial_gamma(f, g), torch.ones(N, **kw), torch.isfinite(f),
+        )  # fmt: skip
+
+    def restart(self, st: LbfgsState, redo: torch.Tensor, z_new: torch.Tensor) -> LbfgsState:
+        """Rows ``redo`` ``(N,)`` start afresh from ``z_new`` ``(N, n)`` (history dropped); the
+        others are unchanged. ``z_new`` is evaluated on every row (no data-dependent shapes)."""
+        f_new, g_new = self.evaluate(z_new)
+        z = torch.where(redo[:, None], z_new, st.z)
+        f = torch.where(redo, f_new, st.f)
+        g = torch.where(redo[:, None], g_new, st.g)
+        return LbfgsState(
+            z, f, g, st.S, st.Y, torch.where(redo[None], 0.0, st.rho),
+            torch.where(redo, self.initial_gamma(f, g), st.gamma),
+            torch.where(redo, torch.ones_like(st.alpha), st.alpha),
+            st.active | (redo & torch.isfinite(f)),
+        )  # fmt: skip
+
+    def __call__(self, st: LbfgsState) -> LbfgsState:
+        """One iteration of every row (stopped rows are carried unchanged)."""
         cfg = self.cfg
         z, f, g, S, Y, rho, gamma, alpha, active = st
-        M = S.shape[0]
-        if self.project:
-            # Variables on a bound whose gradient points outward are held (active set).
-            held = ((z <= self.lo) & (g > 0)) | ((z >= self.hi) & (g < 0))
-            gf = torch.where(held, 0.0, g)
-        else:
-            gf = g
         # Two-loop recursion, newest pair first; empty slots have rho = 0 and do nothing.
-        qv = gf
+        # (Fused ops on unbound views: with few rows, each tensor op's dispatch is the cost.)
+        Sk, Yk, rk = S.unbind(0), Y.unbind(0), rho.unbind(0)
+        qv = g
         a = []
-        for k in range(M):
-            ai = rho[k] * (S[k] * qv).sum(-1)
-            qv = qv - ai[:, None] * Y[k]
+        for s_k, y_k, r_k in zip(Sk, Yk, rk):
+            ai = r_k * torch.linalg.vecdot(s_k, qv)
+            qv = torch.addcmul(qv, ai[:, None], y_k, value=-1.0)
             a.append(ai)
         r = gamma[:, None] * qv
-        for k in reversed(range(M)):
-            bi = rho[k] * (Y[k] * r).sum(-1)
-            r = r + S[k] * (a[k] - bi)[:, None]
+        for s_k, y_k, r_k, ai in zip(Sk[::-1], Yk[::-1], rk[::-1], a[::-1]):
+            bi = r_k * torch.linalg.vecdot(y_k, r)
+            r = torch.addcmul(r, s_k, (ai - bi)[:, None])
         d = -r
-        if self.project:
-            d = torch.where(held, 0.0, d)
-        gd = (gf * d).sum(-1)
-        not_descent = ~(gd < 0)
-        d = torch.where(not_descent[:, None], -gamma[:, None] * gf, d)
+        not_descent = ~((g * d).sum(-1) < 0)
+        d = torch.where(not_descent[:, None], -gamma[:, None] * g, d)
 
         z_t = z + alpha[:, None] * d
-        if self.project:
-            z_t = torch.maximum(torch.minimum(z_t, self.hi), self.lo)
         gd = (g * (z_t - z)).sum(-1) / alpha
-        f_t, g_t = self.evaluate(z_t, tg)
+        f_t, g_t = self.evaluate(z_t)
         accept = active & torch.isfinite(f_t) & torch.isfinite(g_t).all(-1) & (f_t <= f + cfg.c1 * alpha * gd)
 
         s = z_t - z
@@ -148,50 +136,18 @@ class LbfgsStep:
         rho = torch.where(stuck[None], 0.0, rho)
         gamma = torch.where(stuck, self.initial_gamma(f, g), gamma)
         alpha = torch.where(stuck, torch.ones_like(alpha), alpha)
-        active = active & ~small_gain & ~at_floor & ~(g.abs().amax(-1) < cfg.gtol) & ~(f <= cfg.ftol_abs)
+        active = active & ~small_gain & ~at_floor & ~(g.abs().amax(-1) < cfg.gtol)
+        if self.f_min is not None:
+            active = active & ~(f <= self.f_min + cfg.ftol_abs)
         return LbfgsState(z, f, g, S, Y, rho, gamma, alpha, active)
 
-
-class EagerEngine:
-    """``lbfgs_multistart``'s loop on :class:`LbfgsStep` (problems as rows; optionally compiled as is)."""
-
-    def __init__(self, model: RobotModel, loss: LossConfig, cfg, tg: tuple[torch.Tensor, ...], run=None) -> None:
-        self.step_fn = LbfgsStep(model, loss, cfg, cfg.bounds == "project")
-        self.run = run or self.step_fn
-        self.tg = tg
-        self.history = cfg.history
-
-    def start(self, z: torch.Tensor) -> LbfgsState:
-        s = self.step_fn
-        f, g = s.evaluate(z, self.tg)
-        M, (N, n) = self.history, z.shape
-        kw = dict(dtype=z.dtype, device=z.device)
-        return LbfgsState(
-            z, f, g, torch.zeros(M, N, n, **kw), torch.zeros(M, N, n, **kw), torch.zeros(M, N, **kw),
-            s.initial_gamma(f, g), torch.ones(N, **kw), torch.isfinite(f),
-        )  # fmt: skip
-
-    def step(self, st: LbfgsState) -> LbfgsState:
-        return self.run(st, self.tg)
-
-    def active(self, st: LbfgsState) -> torch.Tensor:
-        return st.active
-
-    def f(self, st: LbfgsState) -> torch.Tensor:
-        return st.f
-
-    def z_rows(self, st: LbfgsState) -> torch.Tensor:
-        return st.z
-
-    def restart(self, st: LbfgsState, redo: torch.Tensor, z_new: torch.Tensor) -> LbfgsState:
-        s = self.step_fn
-        f_new, g_new = s.evaluate(z_new, self.tg)
-        z = torch.where(redo[:, None], z_new, st.z)
-        f = torch.where(redo, f_new, st.f)
-        g = torch.where(redo[:, None], g_new, st.g)
-        return LbfgsState(
-            z, f, g, st.S, st.Y, torch.where(redo[None], 0.0, st.rho),
-            torch.where(redo, s.initial_gamma(f, g), st.gamma),
-            torch.where(redo, torch.ones_like(st.alpha), st.alpha),
-            st.active | (redo & torch.isfinite(f)),
-        )  # fmt: skip
+    def run(self, st: LbfgsState, max_iter: int, check_every: int = 1) -> tuple[LbfgsState, int]:
+        """``max_iter`` iterations from ``st`` (e.g. ``start(z0)``), or fewer: every
+        ``check_every`` iterations (0: never, so no host synchronisation) the loop ends once no
+        row is active. Returns the final state and the number of iterations run."""
+        it = 0
+        for it in range(1, max_iter + 1):
+            st = self(st)
+            if check_every > 0 and it % check_every == 0 and not bool(st.active.any()):
+                break
+        return st, it

@@ -21,8 +21,8 @@ from .. import native
 from ..human import HumanFrames
 from ..loss import LossConfig
 from ..robot import RobotModel
-from .lbfgs import LbfgsConfig, lbfgs_multistart
-from .lbfgs_step import START_MARGIN, Reparam
+from .lbfgs import LbfgsConfig, lbfgs_multistart, resolve_backend
+from .reparam import START_MARGIN, Reparam
 
 WARM_LBFGS = LbfgsConfig(num_starts=1, max_iter=30, restart_every=0, check_every=1)
 
@@ -33,7 +33,7 @@ class WarmResult:
     loss: float
     accepted: bool  # finite loss and solution
     iterations: int
-    backend: str  # "native" | "torch" | "compile"
+    backend: str  # "native" | "torch"
 
 
 class WarmLbfgs:
@@ -44,19 +44,12 @@ class WarmLbfgs:
         self.loss_cfg = loss
         self.cfg = replace(cfg, num_starts=1, restart_every=0)
         self.cold_max_iter = cold_max_iter
-        wants_native = cfg.backend == "native" or (cfg.backend == "auto" and native.available())
-        if wants_native and cfg.bounds != "sine":
-            if cfg.backend == "native":
-                raise ValueError("backend='native' needs bounds='sine'")
-            wants_native = False
-        if wants_native and not native.available():
-            raise ValueError(f"backend='native': the native kernels are unavailable ({native.error()})")
-        self.backend = "native" if wants_native else ("torch" if cfg.backend == "auto" else cfg.backend)
+        # The one-frame solve is native on any model where the kernels build: the frame is
+        # solved in float64 on the CPU whatever the model's own device and dtype.
+        self.backend = resolve_backend(cfg, model.to(dtype=torch.float64, device="cpu"))
         if self.backend == "native":
             m64 = model.to(dtype=torch.float64, device="cpu")
-            rp = Reparam(m64)
-            self._b = rp.bounded.numpy()
-            self._c, self._r = rp.c.numpy(), rp.r.numpy()
+            self._rp = Reparam(m64)
             self._lo, self._hi = m64.lower_np, m64.upper_np
             self._kernel = native.objective_for(m64, loss).single_lbfgs(self.cfg)
 
@@ -73,9 +66,7 @@ class WarmLbfgs:
             f = float(res.terms.total[0])
             return WarmResult(q, f, math.isfinite(f) and bool(np.isfinite(q).all()), res.iterations, self.backend)
         self._kernel.set_target(native.target_array(target))
-        q0 = np.asarray(q0_rad, dtype=np.float64)
-        b, c, r = self._b, self._c, self._r
-        u = np.clip((q0 - c) / r, -1.0 + START_MARGIN, 1.0 - START_MARGIN)
-        z, f, it = self._kernel.solve(np.where(b, np.arcsin(u), q0), max_iter)
-        q = np.clip(np.where(b, c + r * np.sin(z), z), self._lo, self._hi)
+        z0 = self._rp.z(np.asarray(q0_rad, dtype=np.float64), START_MARGIN)
+        z, f, it = self._kernel.solve(z0, max_iter)
+        q = np.clip(self._rp.q(z), self._lo, self._hi)
         return WarmResult(q, f, math.isfinite(f) and bool(np.isfinite(q).all()), it, "native")
