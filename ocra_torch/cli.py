@@ -12,8 +12,8 @@ import torch
 def _add_warm_solver_arg(p: argparse.ArgumentParser) -> None:
     from .retargeter import WARM_SOLVERS
 
-    p.add_argument("--warm-solver", choices=WARM_SOLVERS, default="auto",
-                   help="warm-start solver: auto (lbfgs where the native kernels build, else slsqp), lbfgs, slsqp (the reference's)")
+    p.add_argument("--warm-solver", choices=WARM_SOLVERS, default="lbfgs",
+                   help="warm-start solver: lbfgs (warm L-BFGS, the default) or slsqp (the reference's)")
 
 
 def _add_robot_args(p: argparse.ArgumentParser) -> None:
@@ -58,79 +58,9 @@ def cmd_robots(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    if args.offline:
-        return _bench_offline(args)
-    if args.quality:
-        return _bench_quality(args)
-    from .bench import SUITE, BenchConfig, run_bench
+    from .bench.cli import cmd_bench as run  # the bench package only when asked for
 
-    if args.sections:
-        sections = tuple(args.sections.split(","))
-    else:
-        sections = SUITE if args.compare_reference else BenchConfig.sections
-    cfg = BenchConfig(
-        robots=tuple(args.robots.split(",")),
-        device=args.device,
-        batch_sizes=tuple(int(b) for b in args.batch_sizes.split(",")),
-        stream_frames=args.frames,
-        cold_frames=args.cold_frames,
-        sections=sections,
-        compare_reference=args.compare_reference,
-        live_repeats=args.repeats,
-        offline_frames=args.offline_frames,
-        offline_chunk=args.offline_chunk,
-        quality_random=args.quality_random,
-        quality_clip_frames=args.quality_clip_frames,
-        best_of=args.best_of,
-        motion_dir=args.motion_dir,
-        backend=args.backend,
-        compile_floor=args.compile,
-        fk_batch_sizes=tuple(int(b) for b in args.batch_sizes.split(",")),
-    )
-    run_bench(cfg, json_path=args.json, markdown_path=args.markdown)
-    return 0
-
-
-def _bench_offline(args: argparse.Namespace) -> int:
-    import json
-    from pathlib import Path
-
-    from .offline.bench import bench_offline
-
-    motion = getattr(args, "motion", None) or getattr(args, "motion_dir", None)
-    clips = sorted(Path(motion).glob("*.bvh")) if motion else []
-    if motion and not clips:
-        raise FileNotFoundError(f"{motion}: no .bvh clips for --offline")
-    r = bench_offline(tuple(args.robots.split(",")), clips, args.device)
-    if args.json:
-        Path(args.json).write_text(json.dumps(r, indent=2))
-    return 0
-
-
-def _bench_quality(args: argparse.Namespace) -> int:
-    import json
-    from pathlib import Path
-
-    from .quality import QualityConfig, format_markdown, run_quality
-
-    cfg = QualityConfig(
-        robots=tuple(args.robots.split(",")),
-        stream_frames=args.frames,
-        clips=not args.no_clips,
-        motion_dir=args.motion_dir,
-        clip_frames=args.quality_clip_frames,
-        best_of=args.best_of,
-        backend=args.backend,
-    )
-    results = run_quality(cfg)
-    md = format_markdown(results)
-    print(md.split("### Targets", 1)[-1].strip() if "### Targets" in md else "")
-    if args.json:
-        Path(args.json).write_text(json.dumps(results, indent=2))
-    md_path = args.markdown or (str(Path(args.json).with_suffix(".md")) if args.json else None)
-    if md_path:
-        Path(md_path).write_text(md)
-    return 0
+    return run(args)
 
 
 def cmd_parity(args: argparse.Namespace) -> int:
@@ -286,8 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--best-of", type=int, default=256, help="quality section: starts of the best-known solve (default 256)")
     p.add_argument("--motion-dir", "--motion", dest="motion_dir", default=None, metavar="DIR",
                    help="BVH clips: quality sections (default ../shared/motion); --offline (default the demo motion)")
-    p.add_argument("--backend", default="auto", choices=("auto", "torch", "compile", "native"), help="multi-start backend (default auto)")
-    p.add_argument("--compile", action="store_true", help="floor section: also time torch.compile of the fused evaluation (slow to compile)")
+    p.add_argument("--backend", default="auto", choices=("auto", "torch", "native"), help="multi-start backend (default auto)")
     p.add_argument(
         "--offline", action="store_true",
         help="instead: frames/s of each `ocra retarget` mode beside the reference's per-frame SLSQP (parity extra)",

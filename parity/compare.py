@@ -15,13 +15,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..bench import smooth_stream
 from ..human import HumanFrames
 from ..objective import fk_targets, ocra_loss
 from ..robot import RobotModel
 from ..robots import RobotConfig
 from ..rotations import matrix_to_quat_wxyz
 from ..solvers.slsqp import SlsqpSolver
+from .inputs import reference_args, smooth_stream
 from .reference import ReferenceOCRA, ReferenceSettings
 
 
@@ -31,10 +31,6 @@ def reference_for(model: RobotModel, cfg: RobotConfig) -> ReferenceOCRA:
     held = {k: float(v) for k, v in model.fixed_joints.items()}
     st = ReferenceSettings(alpha=lc.alpha, beta=lc.beta, gamma=lc.gamma, k_per_m=lc.softmin_k_per_m)
     return ReferenceOCRA(model.urdf_source, model.joint_names, model.chain_links, model.ee_link, st, held)
-
-
-def _args(t: HumanFrames) -> list[np.ndarray]:
-    return [a.detach().numpy() for a in (t.p_shoulder_m, t.p_elbow_m, t.p_hand_m, t.quat_hand_xyzw)]
 
 
 def _stats(err: np.ndarray) -> dict[str, float]:
@@ -62,8 +58,8 @@ def compare_values(model: RobotModel, cfg: RobotConfig, ref: ReferenceOCRA, n: i
     qq = q.clone().requires_grad_(True)
     terms = ocra_loss(model, qq, targets, loss)
     (grad,) = torch.autograd.grad(terms.total.sum(), qq)
-    ref_terms = ref.terms(q.numpy(), *_args(targets))
-    _, ref_grad = ref.value_and_grad(q.numpy(), *_args(targets))
+    ref_terms = ref.terms(q.numpy(), *reference_args(targets))
+    _, ref_grad = ref.value_and_grad(q.numpy(), *reference_args(targets))
     finite = np.isfinite(ref_grad).all(-1)
     out = {
         "fk_chain_m": _stats(np.abs(fk.p_root_chain.detach().numpy() - R_ref).max(-1)),
@@ -100,7 +96,7 @@ def compare_slsqp(model: RobotModel, cfg: RobotConfig, ref: ReferenceOCRA, frame
         ro = ours.solve(tk, q_o, warm=k > 0)
         t_ours.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
-        rr = ref.solve(tuple(_args(tk)), q_r, warm=k > 0)
+        rr = ref.solve(reference_args(tk), q_r, warm=k > 0)
         t_ref.append(time.perf_counter() - t0)
         if ro.accepted:
             q_o = ro.q_rad
@@ -135,7 +131,7 @@ def compare_timing(model: RobotModel, cfg: RobotConfig, ref: ReferenceOCRA, batc
     for B in (1, batch):
         q = model.random_q(B, torch.Generator().manual_seed(5))
         targets = generic_targets(model, B, 6)
-        args = _args(targets)
+        args = reference_args(targets)
         qn = q.numpy()
         if B == 1:
             q, targets, qn, args = q[0], targets[0], qn[0], [a[0] for a in args]

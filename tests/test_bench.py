@@ -11,9 +11,9 @@ import pytest
 import torch
 
 from ocra_torch.bench import SUITE, BenchConfig, reference_chain_model, run_bench
-from ocra_torch.bench_fk import count_ops
-from ocra_torch.bench_report import markdown_report
-from ocra_torch.bench_workloads import stream_q, stream_targets
+from ocra_torch.bench.fk import count_ops
+from ocra_torch.bench.report import markdown_report
+from ocra_torch.bench.workloads import stream_q, stream_targets
 from ocra_torch.cli import main
 from ocra_torch.robots import load_robot
 
@@ -47,6 +47,7 @@ def test_op_count_is_a_plausible_arithmetic_count():
     model, cfg = load_robot("panda")
     ops = count_ops(model, cfg.loss, batch=16)
     assert 500 < ops < 20000
+    assert 0 < count_ops(model, cfg.loss, batch=16, gradient=False) < ops  # the gradient costs more than the loss
 
 
 def _check_suite(data: dict, robots, with_reference: bool):
@@ -102,3 +103,12 @@ def test_compare_reference_runs_and_lists_the_targets(tmp_path, capsys):
 def test_unknown_section_is_an_error():
     with pytest.raises(ValueError, match="unknown bench sections"):
         run_bench(BenchConfig(sections=("nope",)), echo=lambda *_: None)
+
+
+def test_a_single_quick_section_runs_and_prints_only_itself():
+    lines = []
+    cfg = BenchConfig(robots=("rx200",), sections=("cold_slsqp",), cold_frames=3)
+    r = run_bench(cfg, echo=lines.append)["robots"]["rx200"]
+    assert set(r) == {"loss", "cold_slsqp"} and 0.0 <= r["cold_slsqp"]["accepted"] <= 1.0
+    text = "\n".join(lines)
+    assert "cold-start single SLSQP on 3 random targets" in text and "warm-started stream" not in text

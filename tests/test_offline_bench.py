@@ -2,14 +2,14 @@
 
 import pytest
 
-from ocra_torch.offline.bench import bench_offline, format_offline
+from ocra_torch.bench.offline_modes import bench_modes, format_modes
 
 pytest.importorskip("jax")
 
 
 def test_offline_bench_reports_every_mode_beside_the_reference():
     lines = []
-    r = bench_offline(("rx200",), [], max_frames=40, echo=lines.append)
+    r = bench_modes(("rx200",), [], max_frames=40, echo=lines.append)
     row = r["robots"]["rx200"]
     assert set(row) == {"per-frame", "multistart", "multistart (sweeps 4)", "sequence", "sequence (retime)", "reference per-frame SLSQP"}
     for mode, v in row.items():
@@ -19,4 +19,4 @@ def test_offline_bench_reports_every_mode_beside_the_reference():
     assert row["multistart (sweeps 4)"]["loss_mean"] <= row["multistart"]["loss_mean"] + 1e-12
     text = lines[0]
     assert "x ref" in text and "reference per-frame SLSQP" in text
-    assert text == format_offline("rx200", row)
+    assert text == format_modes("rx200", row)

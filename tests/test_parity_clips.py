@@ -28,7 +28,8 @@ for _mod in ("jax", "pyroki", "yourdfpy"):
 
 from ocra_torch.normalize import normalize_to_robot  # noqa: E402
 from ocra_torch.offline.bvh import arm_frames, read_bvh  # noqa: E402
-from ocra_torch.parity.compare import _args, reference_for  # noqa: E402
+from ocra_torch.parity.compare import reference_for  # noqa: E402
+from ocra_torch.parity.inputs import reference_args  # noqa: E402
 from ocra_torch.robot import RobotModel  # noqa: E402
 from ocra_torch.robots import load_robot  # noqa: E402
 from ocra_torch.solvers.slsqp import SlsqpSolver  # noqa: E402
@@ -64,7 +65,7 @@ def test_slsqp_sequences_agree_on_real_clips(pair, clip):
     diverged, loss_gap, dq_max, model_gap = 0, 0.0, 0.0, 0.0
     for k in range(FRAMES):
         ro = ours.solve(targets[k], q_o, warm=k > 0)
-        rr = ref.solve(tuple(_args(targets[k])), q_r, warm=k > 0)
+        rr = ref.solve(reference_args(targets[k]), q_r, warm=k > 0)
         assert ro.accepted and rr.accepted
         q_o, q_r = ro.q_rad, rr.q_rad
         dq = float(np.abs(q_o - q_r).max())
@@ -75,7 +76,7 @@ def test_slsqp_sequences_agree_on_real_clips(pair, clip):
             ours.set_target(targets[k])
             for q in (q_o, q_r):  # same model at both solutions
                 fo, go = ours.loss_and_grad(q)
-                fr, gr = ref.value_and_grad(q, *_args(targets[k]))
+                fr, gr = ref.value_and_grad(q, *reference_args(targets[k]))
                 model_gap = max(model_gap, abs(fo - float(fr)), float(np.abs(go - gr).max()))
     print(f"{model.name} {clip}: max |dq| {dq_max:.2e} rad, {diverged}/{FRAMES} frames diverged, "
           f"final-loss gap {loss_gap:.1e}, loss/gradient gap at those solutions {model_gap:.1e}")

@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from ocra_torch.cli import main
-from ocra_torch.quality import (
+from ocra_torch.bench.quality import (
     MethodRun,
     QualityConfig,
     Workload,
@@ -37,7 +37,7 @@ def rx200():
 
 @pytest.fixture(scope="module")
 def stream(rx200):
-    from ocra_torch.bench_workloads import stream_q
+    from ocra_torch.bench.workloads import stream_q
 
     model, _ = rx200
     return stream_workload(model, 40), stream_q(model, 40).numpy()

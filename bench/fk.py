@@ -1,20 +1,20 @@
 """FK + loss + gradient cost per configuration, and a floor for it on this machine.
 
-Measured at each batch size: the native C kernels (``ocra_torch.native``), the fused tensor
-path (``ocra_torch.fused.loss_and_grad``: fused FK, loss and analytic gradient, no autograd),
-optionally the same through ``torch.compile``, and the former path (``ocra_loss_autograd``:
-the plain FK and loss under autograd) for comparison.
+Measured at each batch size: the native C kernels (``ocra_torch.native``) and the torch path
+(``ocra_torch.objective.loss_and_grad``: the FK and loss as tensor operations, the gradient by
+autograd).
 
-**Floor.** ``count_ops`` runs the fused evaluation once under a dispatch mode that counts its
-arithmetic: every elementwise result element is one operation (a ``sin`` or ``sqrt`` too, so
-transcendentals are counted far below their real cost), a reduction costs one per input
-element, a matrix product ``2 m n k``; copies, views, concatenations and indexing are free.
-``native.peak_rate`` measures the rate at which this CPU retires such operations in the best
-case: independent multiply-adds kept in registers, with every thread, once as scalar code
-(one operation per instruction: what straight-line code like the kernels achieves) and once
-vectorised (SIMD, the hardware's ceiling). ``floor = operations per configuration / peak``:
-no implementation that performs these operations can be faster than the scalar floor without
-vectorising across configurations, nor faster than the SIMD floor at all.
+**Floor.** ``count_ops`` runs the torch evaluation (forward and autograd's backward) once under a
+dispatch mode that counts its arithmetic: every elementwise result element is one operation (a
+``sin`` or ``sqrt`` too, so transcendentals are counted far below their real cost), a reduction
+costs one per input element, a matrix product ``2 m n k``; copies, views, concatenations and
+indexing are free. ``native.peak_rate`` measures the rate at which this CPU retires such
+operations in the best case: independent multiply-adds kept in registers, with every thread,
+once as scalar code (one operation per instruction: what straight-line code like the kernels
+achieves) and once vectorised (SIMD, the hardware's ceiling). ``floor = operations per
+configuration / peak``: no implementation that performs these operations can be faster than the
+scalar floor without vectorising across configurations, nor faster than the SIMD floor at all.
+``forward_ops_per_config`` (the loss alone) is reported beside it: a gradient costs at least that.
 """
 
 from __future__ import annotations
@@ -26,11 +26,10 @@ from typing import Callable
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
-from . import native
-from .fused import flat_targets, loss_and_grad
-from .loss import LossConfig
-from .objective import fk_targets, ocra_loss_autograd
-from .robot import RobotModel
+from .. import native
+from ..loss import LossConfig
+from ..objective import fk_targets, flat_targets, loss_and_grad, ocra_loss
+from ..robot import RobotModel
 
 _FREE = {
     "view", "_unsafe_view", "reshape", "expand", "permute", "transpose", "t", "unsqueeze", "squeeze", "select", "slice",
@@ -68,14 +67,19 @@ class _OpCounter(TorchDispatchMode):
         return out
 
 
-def count_ops(model: RobotModel, loss: LossConfig, batch: int = 256) -> float:
-    """Arithmetic operations per configuration of one fused FK + loss + gradient (module docstring)."""
+def count_ops(model: RobotModel, loss: LossConfig, batch: int = 256, gradient: bool = True) -> float:
+    """Arithmetic operations per configuration of one torch FK + loss (+ autograd gradient) evaluation
+    (module docstring)."""
     g = torch.Generator().manual_seed(3)
     q = model.random_q(batch, g)
-    tg = flat_targets(fk_targets(model, model.random_q(batch, g)), torch.Size([batch]), batch)
+    target = fk_targets(model, model.random_q(batch, g))
     counter = _OpCounter()
     with counter:
-        loss_and_grad(model, q, tg, loss)
+        if gradient:
+            loss_and_grad(model, q, flat_targets(target, torch.Size([batch]), batch), loss)
+        else:
+            with torch.no_grad():
+                ocra_loss(model, q, target, loss)
     return counter.ops / batch
 
 
@@ -97,44 +101,36 @@ def _time_call(fn: Callable[[], object], sync, budget_s: float = 0.1, rounds: in
     return best
 
 
-def bench_fk_grad(model: RobotModel, loss: LossConfig, batch_sizes, compile: bool, autograd: bool = True) -> dict:
-    """Microseconds per configuration of FK + loss + gradient, per batch size and path."""
+def fk_grad_paths(model: RobotModel, loss: LossConfig, batch_sizes) -> dict:
+    """Microseconds per configuration of FK + loss + gradient, per batch size (``str(B)``) and path:
+    ``native_us_per_config`` (float64 CPU, where the kernels build), ``autograd_us_per_config``."""
     dev = model.device
     sync = (lambda: torch.cuda.synchronize(dev)) if dev.type == "cuda" else (lambda: None)
-    fused_c = torch.compile(lambda q, *t: loss_and_grad(model, q, t, loss), dynamic=True) if compile else None
     out = {}
     g = torch.Generator().manual_seed(4)
     for B in batch_sizes:
         q = model.random_q(B, g)
         tgt = fk_targets(model, model.random_q(B, g))
-        tg = flat_targets(tgt, torch.Size([B]), B)
         row = {}
         if native.available() and dev.type == "cpu":
             obj = native.objective_for(model.to(torch.float64), loss)
-            qn, tn = q.double().numpy(), torch.cat(tg, -1).double().numpy()
+            qn, tn = q.double().numpy(), native.target_array(tgt)
             row["native_us_per_config"] = _time_call(lambda: obj.evaluate(qn, tn), sync) / B * 1e6
-        row["fused_us_per_config"] = _time_call(lambda: loss_and_grad(model, q, tg, loss), sync) / B * 1e6
-        if fused_c is not None:
-            row["compiled_us_per_config"] = _time_call(lambda: fused_c(q, *tg), sync) / B * 1e6
-        if autograd:
-
-            def step() -> None:
-                qq = q.detach().requires_grad_(True)
-                torch.autograd.grad(ocra_loss_autograd(model, qq, tgt, loss).total.sum(), qq)
-
-            row["autograd_us_per_config"] = _time_call(step, sync) / B * 1e6
+        tg = flat_targets(tgt, torch.Size([B]), B)
+        row["autograd_us_per_config"] = _time_call(lambda: loss_and_grad(model, q, tg, loss), sync) / B * 1e6
         out[str(B)] = row
     return out
 
 
 def fk_floor(model: RobotModel, loss: LossConfig, measured: dict, batch: int = 8192) -> dict:
-    """The floors at ``batch`` and the ratio of the best measured path to them."""
+    """The floors at ``batch`` and the ratio of the best measured path (of ``fk_grad_paths``) to them."""
     ops = count_ops(model, loss)
     row = measured.get(str(batch), {})
-    paths = {k: v for k, v in row.items() if k in ("native_us_per_config", "fused_us_per_config", "compiled_us_per_config")}
+    paths = {k: v for k, v in row.items() if k in ("native_us_per_config", "autograd_us_per_config")}
     best_key = min(paths, key=paths.get) if paths else None
     best = paths[best_key] if best_key else math.nan
-    out = {"batch": batch, "ops_per_config": ops, "best_path": best_key, "best_us_per_config": best}
+    out = {"batch": batch, "ops_per_config": ops, "forward_ops_per_config": count_ops(model, loss, gradient=False),
+           "best_path": best_key, "best_us_per_config": best}
     if native.available():
         for simd in (False, True):
             peak = native.peak_rate(simd)

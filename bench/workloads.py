@@ -23,10 +23,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .human import HumanFrames
-from .normalize import normalize_to_robot
-from .objective import fk_targets
-from .robot import RobotModel
+from ..human import HumanFrames
+from ..normalize import normalize_to_robot
+from ..objective import fk_targets
+from ..offline.bvh import arm_frames, read_bvh
+from ..robot import RobotModel
 
 STREAM_FPS = 30.0
 _FREQ_HZ = (0.1, 0.17, 0.23, 0.29, 0.13, 0.19, 0.11)
@@ -75,8 +76,6 @@ def default_motion_dir() -> Path:
 def clip_targets(model: RobotModel, motion_dir: Path | None = None, max_frames: int | None = None) -> dict[str, HumanFrames]:
     """Every BVH clip of ``motion_dir``, right arm in the torso frame, normalised onto ``model``
     (float64, CPU); ``{}`` when there is none. ``max_frames`` keeps the first frames of each."""
-    from .offline.bvh import arm_frames, read_bvh
-
     motion_dir = Path(motion_dir) if motion_dir is not None else default_motion_dir()
     out: dict[str, HumanFrames] = {}
     if not motion_dir.is_dir():

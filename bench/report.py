@@ -27,6 +27,7 @@ def _live_rows(live: dict) -> list[str]:
         "slsqp_exact_loss_default": "ours SLSQP, product settings (ftol 1e-6), exact loss",
         "warm_lbfgs_exact_loss": "ours warm L-BFGS (product default), exact loss",
         "multistart_k16": "ours multi-start K=16 (L-BFGS), exact loss",
+        "retargeter_end_to_end": "ours Retargeter.solve end to end (product default), exact loss",
     }
     rows = []
     for chain_key, label in (("reference_chain", "reference chain"), ("default_chain", "default chain")):
@@ -88,8 +89,7 @@ def markdown_report(res: dict) -> str:
             lines.append("")
             lines.append("| path | " + " | ".join(f"B={b}" for b in bs) + " |")
             lines.append("|---|" + "---|" * len(bs))
-            for key, label in (("native_us_per_config", "native C kernels"), ("fused_us_per_config", "fused tensors, eager"),
-                               ("compiled_us_per_config", "fused tensors, torch.compile"), ("autograd_us_per_config", "autograd (former path)")):
+            for key, label in (("native_us_per_config", "native C kernels"), ("autograd_us_per_config", "torch tensors, autograd")):
                 if key in paths[bs[0]]:
                     lines.append(f"| {label} | " + " | ".join(_f(paths[b].get(key), 3) for b in bs) + " |")
             f = fl["floor"]
@@ -97,7 +97,8 @@ def markdown_report(res: dict) -> str:
             if "peak_scalar" in f:
                 ps, pv = f["peak_scalar"], f["peak_simd"]
                 lines.append(
-                    f"Floor at B={f['batch']}: {f['ops_per_config']:.0f} arithmetic operations per configuration; measured peak "
+                    f"Floor at B={f['batch']}: {f['ops_per_config']:.0f} arithmetic operations per configuration (torch, autograd; "
+                    f"{f['forward_ops_per_config']:.0f} for the loss alone); measured peak "
                     f"{ps['gops_per_s']:.1f} Gop/s scalar, {pv['gops_per_s']:.1f} Gop/s SIMD ({ps['threads']} threads): floor "
                     f"{f['floor_scalar_us_per_config']:.4f} us (scalar), {f['floor_simd_us_per_config']:.4f} us (SIMD). Best path "
                     f"({f['best_path']}) {f['best_us_per_config']:.4f} us = {f['ratio_to_floor_scalar']:.1f}x the scalar floor, "

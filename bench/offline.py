@@ -25,12 +25,13 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from .bench_workloads import stream_targets
-from .human import HumanFrames
-from .loss import LossConfig, LossTerms
-from .objective import ee_error_m
-from .robot import RobotModel
-from .solvers.lbfgs import LbfgsConfig, MultiStartResult, lbfgs_multistart, sweep_refine
+from ..human import HumanFrames
+from ..loss import LossConfig, LossTerms
+from ..objective import ee_error_m
+from ..parity.inputs import reference_args
+from ..robot import RobotModel
+from ..solvers.lbfgs import LbfgsConfig, MultiStartResult, lbfgs_multistart, sweep_refine
+from .workloads import stream_targets
 
 LOSS_TOL = 1e-9  # "equal": within this of the reference's final loss
 
@@ -77,7 +78,7 @@ def bench_offline(
     def ours_ref(m, t):
         return lbfgs_multistart(m, t, ref_loss, lb, seeds=home)
 
-    solve_chunks(ours_ref, m_ref, tg[:chunk], chunk)  # warm-up (builds the native library or compiles once)
+    solve_chunks(ours_ref, m_ref, tg[:chunk], chunk)  # warm-up (first allocations and kernel calls), not timed
     q, f, dt = solve_chunks(ours_ref, m_ref, tg, chunk)
     out["multistart"] = {"solver": f"L-BFGS K={k}, {lbfgs_iters} iterations", "loss": "reference", "seconds": dt,
                          "frames_per_s": frames / dt, "loss_median": float(np.median(f))}
@@ -108,13 +109,11 @@ def bench_offline(
             "multistart_only_seconds": dt_ms, "sweeps": r_sw.iterations,
         }  # fmt: skip
     if ref is not None:
-        from .parity.compare import _args
-
         qr = q_true[0].numpy().copy()
         f_ref = np.empty(frames)
         t0 = time.perf_counter()
         for i in range(frames):
-            r = ref.solve(tuple(_args(tg[i])), qr, warm=i > 0)
+            r = ref.solve(reference_args(tg[i]), qr, warm=i > 0)
             if r.accepted:
                 qr = r.q_rad
             f_ref[i] = r.loss

@@ -1,4 +1,4 @@
-"""Multi-start quality: how often a solver ends in a worse basin than the best one known.
+"""The suite's ``quality`` section: how often a multi-start ends in a worse basin than the best one known.
 
 For each workload (the motion clips normalised onto the robot, random reachable targets) and
 each loss kind, the "best" loss of a frame is the lowest of: a 256-start solve of that frame
@@ -19,10 +19,11 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from .human import HumanFrames
-from .loss import LossConfig
-from .robot import RobotModel
-from .solvers.lbfgs import LbfgsConfig, lbfgs_multistart
+from ..human import HumanFrames
+from ..loss import LossConfig
+from ..parity.inputs import reference_args
+from ..robot import RobotModel
+from ..solvers.lbfgs import LbfgsConfig, lbfgs_multistart
 
 GAP = 1e-4
 
@@ -53,20 +54,18 @@ def multistart_losses(model: RobotModel, targets: HumanFrames, loss: LossConfig,
 
 
 def _reference_losses(ref, segments: list[HumanFrames], warm: bool, q_home: np.ndarray) -> np.ndarray:
-    from .parity.compare import _args
-
     out = []
     for seg in segments:
         q = q_home.copy()
         for i in range(len(seg)):
-            r = ref.solve(tuple(_args(seg[i])), q, warm=warm and i > 0)
+            r = ref.solve(reference_args(seg[i]), q, warm=warm and i > 0)
             if r.accepted and warm:
                 q = r.q_rad
             out.append(r.loss)
     return np.array(out)
 
 
-def bench_quality(
+def bench_local_minima(
     models: dict[str, RobotModel],
     loss: LossConfig,
     workloads: dict[str, list[HumanFrames]],
@@ -79,7 +78,7 @@ def bench_quality(
     chunk: int = 512,
 ) -> dict:
     """``models``: loss kind -> the robot model it runs on (the reference loss on the reference's
-    chain, see ``bench.reference_chain_model``; same landmarks, so the same targets).
+    chain, see ``bench.run.reference_chain_model``; same landmarks, so the same targets).
     ``workloads``: name -> list of target sequences (clips; or one batch of random targets).
     Returns per workload, loss kind and solver the fraction of local-minimum frames."""
     out: dict = {"gap": GAP, "best_of": best_of, "iterations": iters, "restart_every": restart_every, "workloads": {}}
@@ -101,7 +100,7 @@ def bench_quality(
     return out
 
 
-def quality_targets(qres: dict) -> list[dict]:
+def local_minima_targets(qres: dict) -> list[dict]:
     out = []
     for wname, w in qres["workloads"].items():
         v = w["exact"].get("k8")

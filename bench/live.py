@@ -16,6 +16,10 @@ out), pooled over frames and repeats.
 - ``multistart_k16``: multi-start L-BFGS from 16 starts per frame (the warm start and 15
   random in-limit starts, new ones each frame) on the exact loss, ``live_ms_iters``
   iterations at most, no restarts (a fixed budget per frame).
+- ``retargeter_end_to_end``: the product's live frame as the nodes run it, ``Retargeter.solve``
+  with its defaults on the exact loss: target in, input and reach checks, the warm solve
+  (multi-start on the first frame), joint and velocity limits, the command's loss terms and EE
+  error out.
 """
 
 from __future__ import annotations
@@ -26,14 +30,15 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from .bench_workloads import stream_targets
-from .human import HumanFrames
-from .loss import LossConfig
-from .objective import ee_error_m
-from .robot import RobotModel
-from .solvers.lbfgs import LbfgsConfig, lbfgs_multistart
-from .solvers.lbfgs_warm import WarmLbfgs
-from .solvers.slsqp import REFERENCE_FTOL, SlsqpConfig, SlsqpSolver
+from ..loss import LossConfig
+from ..objective import ee_error_m
+from ..retargeter import Retargeter
+from ..parity.inputs import reference_args
+from ..robot import RobotModel
+from ..solvers.lbfgs import LbfgsConfig, lbfgs_multistart
+from ..solvers.lbfgs_warm import WarmLbfgs
+from ..solvers.slsqp import REFERENCE_FTOL, SlsqpConfig, SlsqpSolver
+from .workloads import stream_targets
 
 
 def latency_stats(seconds: list[float]) -> dict[str, float]:
@@ -70,9 +75,7 @@ def bench_live(model: RobotModel, loss: LossConfig, frames: int, repeats: int, r
     q0 = q_true[0].numpy().copy()
     runners = []
     if ref is not None:
-        from .parity.compare import _args
-
-        args = [tuple(_args(tg[k])) for k in range(frames)]
+        args = [reference_args(tg[k]) for k in range(frames)]
 
         def ref_solve(k, q, warm):
             r = ref.solve(args[k], q, warm=warm)
@@ -106,6 +109,16 @@ def bench_live(model: RobotModel, loss: LossConfig, frames: int, repeats: int, r
 
     runners.append(_Runner("multistart_k16", ms_solve, q0))
     ms_solve(0, q0, False)  # warm-up (builds the native library on first use)
+    retargeter = Retargeter(m64, exact)
+    retargeter.warm_up()
+
+    def retarget_solve(k, q, warm):
+        if not warm:
+            retargeter.reset()
+        r = retargeter.solve(tg[k], t_s=k / 30.0)
+        return (r.q_rad if r.ok else q), r.loss, 0, r.ok
+
+    runners.append(_Runner("retargeter_end_to_end", retarget_solve, q0))
 
     times = {r.name: [] for r in runners}
     last = {r.name: [None] * frames for r in runners}
@@ -136,9 +149,12 @@ def bench_live(model: RobotModel, loss: LossConfig, frames: int, repeats: int, r
     return out
 
 
-def live_targets(s: dict) -> list[dict]:
-    """The issue's live targets from a ``bench_live`` result (needs the reference)."""
+def live_targets(s: dict, product: dict | None = None) -> list[dict]:
+    """The issue's live targets from a ``bench_live`` result (needs the reference); the K=16 and
+    end-to-end targets from ``product`` (the default chain's result, ratios to the same reference)
+    where given."""
     sv = s["solvers"]
+    pv = (product or s)["solvers"]
     if "reference_slsqp" not in sv:
         return []
     out = []
@@ -146,7 +162,15 @@ def live_targets(s: dict) -> list[dict]:
     out.append({"target": "live SLSQP median <= 0.5x reference", "value": same["median_vs_reference_single"], "limit": 0.5,
                 "met": same["median_vs_reference_single"] <= 0.5})
     out.append({"target": "live SLSQP p99 < 2 ms", "value": same["p99_ms"], "limit": 2.0, "met": same["p99_ms"] < 2.0})
-    ms = sv["multistart_k16"]
+    ms = pv["multistart_k16"]
     out.append({"target": "live multistart K=16 median <= 1x reference single-start", "value": ms["median_vs_reference_single"],
                 "limit": 1.0, "met": ms["median_vs_reference_single"] <= 1.0})
+    e2e = pv["retargeter_end_to_end"]
+    out.append({"target": "live Retargeter.solve end to end median <= 0.25 ms", "value": e2e["median_ms"], "limit": 0.25,
+                "met": e2e["median_ms"] <= 0.25})
+    out.append({"target": "live Retargeter.solve end to end p99 <= 0.6 ms", "value": e2e["p99_ms"], "limit": 0.6,
+                "met": e2e["p99_ms"] <= 0.6})
+    speedup = 1.0 / e2e["median_vs_reference_single"]
+    out.append({"target": "live Retargeter.solve end to end >= 20x the reference's loop (median)", "value": speedup,
+                "limit": 20.0, "met": speedup >= 20.0})
     return out

@@ -1,4 +1,4 @@
-"""Offline throughput: frames/s of each retargeting mode, beside the reference per-frame SLSQP.
+"""``ocra bench --offline``: frames/s of each ``ocra retarget`` mode, beside the reference per-frame SLSQP.
 
 All numbers come from one run on one machine over the same frames: the ../shared/motion
 clips when given (else the built-in demo motion), normalised onto each robot. The reference
@@ -15,9 +15,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..demo import motion_to_frames
 from ..human import HumanFrames
-from .inputs import load_clip
-from .retarget import RetargetConfig, prepare_targets, retarget_clip
+from ..motion import demo_arm_motion
+from ..offline.inputs import load_clip
+from ..offline.retarget import RetargetConfig, prepare_targets, retarget_clip
+from ..parity.inputs import reference_args
+from ..robots import load_robot
 
 
 def _clips(paths: list[Path]) -> list[tuple[str, np.ndarray, HumanFrames]]:
@@ -27,9 +31,6 @@ def _clips(paths: list[Path]) -> list[tuple[str, np.ndarray, HumanFrames]]:
             c = load_clip(p)
             out.append((Path(p).name, c.t_s, c.frames))
         return out
-    from ..demo import motion_to_frames
-    from ..motion import demo_arm_motion
-
     m = demo_arm_motion()
     return [("demo motion", m.t_s, motion_to_frames(m))]
 
@@ -38,7 +39,7 @@ def _reference_fps(model, robot_cfg, targets: HumanFrames, valid: np.ndarray) ->
     from ..parity.compare import reference_for
 
     ref = reference_for(model, robot_cfg)
-    args = [a.detach().cpu().numpy() for a in (targets.p_shoulder_m, targets.p_elbow_m, targets.p_hand_m, targets.quat_hand_xyzw)]
+    args = reference_args(targets)
     idx = np.flatnonzero(valid)
     q = model.home_q_np()
     ref.solve(tuple(a[idx[0]] for a in args), q, warm=False)  # JIT compile, not timed
@@ -51,7 +52,7 @@ def _reference_fps(model, robot_cfg, targets: HumanFrames, valid: np.ndarray) ->
     return {"frames": int(len(idx)), "wall_s": wall, "frames_per_s": len(idx) / wall}
 
 
-def bench_offline(
+def bench_modes(
     robots: tuple[str, ...] = ("rx200", "panda"),
     clip_paths: list[Path] | None = None,
     device: str = "cpu",
@@ -62,8 +63,6 @@ def bench_offline(
 ) -> dict:
     """frames/s and quality of every mode per robot; ``reference``: time parity/'s per-frame SLSQP too.
     ``max_frames`` keeps only the first frames of each clip (quick runs)."""
-    from ..robots import load_robot
-
     clips = [(n, t[:max_frames], f[:max_frames]) for n, t, f in _clips(list(clip_paths or []))]
     results: dict = {"clips": [c[0] for c in clips], "frames": int(sum(len(c[1]) for c in clips)), "robots": {}}
     modes = {
@@ -101,11 +100,11 @@ def bench_offline(
                 tot_wall += r["wall_s"]
             row["reference per-frame SLSQP"] = {"frames_per_s": tot_frames / tot_wall}
         results["robots"][name] = row
-        echo(format_offline(name, row))
+        echo(format_modes(name, row))
     return results
 
 
-def format_offline(robot: str, row: dict) -> str:
+def format_modes(robot: str, row: dict) -> str:
     ref = row.get("reference per-frame SLSQP", {}).get("frames_per_s")
     lines = [f"offline retargeting, {robot}:", f"  {'mode':28s} {'frames/s':>9s} {'x ref':>7s} {'loss mean':>10s} {'v.viol':>6s}"]
     for mode, r in row.items():

@@ -16,7 +16,7 @@ Methods:
   pose and K-1 random in-limit starts), as ``ocra retarget --mode multistart`` runs it;
 - ``exact loss + sequence``: ``ocra retarget --mode sequence`` (offline/).
 
-Workloads (``ocra_torch.bench_workloads``): the robot's own FK along the named smooth joint
+Workloads (``ocra_torch.bench.workloads``): the robot's own FK along the named smooth joint
 motion ("rx200 stream" as issue 7 defines it, "panda stream" likewise; every target reachable;
 warm starts follow the stream, the first from the true q(0)), and each ../shared/motion clip
 normalised onto the robot (not all reachable; warm starts restart at each clip, from home).
@@ -37,16 +37,21 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .bench_quality import multistart_chunked, multistart_losses
-from .bench_workloads import STREAM_FPS, default_motion_dir, stream_targets
-from .human import HumanFrames
-from .loss import LossConfig
-from .objective import ocra_loss
-from .retargeter import predict_start
-from .robot import RobotModel
-from .rotations import matrix_to_quat_wxyz, quat_wxyz_to_xyzw
-from .solvers.lbfgs_warm import WarmLbfgs
-from .solvers.slsqp import REFERENCE_FTOL, SlsqpConfig, SlsqpSolver
+from ..human import HumanFrames
+from ..loss import LossConfig
+from ..normalize import normalize_to_robot
+from ..objective import ocra_loss
+from ..offline.bvh import arm_frames, read_bvh
+from ..offline.retarget import RetargetConfig, retarget_targets
+from ..offline.sequence import velocity_violations
+from ..retargeter import predict_start
+from ..robot import RobotModel
+from ..robots import load_robot
+from ..rotations import matrix_to_quat_wxyz, quat_wxyz_to_xyzw
+from ..solvers.lbfgs_warm import WarmLbfgs
+from ..solvers.slsqp import REFERENCE_FTOL, SlsqpConfig, SlsqpSolver
+from .local_minima import multistart_chunked, multistart_losses
+from .workloads import STREAM_FPS, default_motion_dir, stream_targets
 
 
 REF_SLSQP = "reference loss + SLSQP"
@@ -94,9 +99,6 @@ def stream_workload(model: RobotModel, frames: int = 300) -> Workload:
 def clips_workload(model: RobotModel, motion_dir: Path, max_frames: int | None = None) -> Workload | None:
     """Every BVH clip of ``motion_dir`` (right arm, torso frame) normalised onto ``model``, one
     after another; None when there is none."""
-    from .normalize import normalize_to_robot
-    from .offline.bvh import arm_frames, read_bvh
-
     paths = sorted(Path(motion_dir).glob("*.bvh"))
     if not paths:
         return None
@@ -142,8 +144,6 @@ def frame_losses(model: RobotModel, q_rad: np.ndarray, targets: HumanFrames, los
 
 def velocity_jumps(model: RobotModel, w: Workload, q_rad: np.ndarray) -> int:
     """Steps within a segment in which a joint moves faster than its URDF velocity limit."""
-    from .offline.sequence import velocity_violations
-
     bounds = list(w.starts) + [w.frames]
     wrap = ~model.bounded.cpu().numpy()
     return int(sum(
@@ -190,8 +190,6 @@ def run_warm_stream(model: RobotModel, w: Workload, solver, predict: bool = Fals
 
 def run_multistart(model: RobotModel, w: Workload, loss: LossConfig, k: int, cfg: QualityConfig) -> tuple[np.ndarray, float]:
     """``ocra retarget --mode multistart``'s solve (its iterations and restarts) with ``k`` starts."""
-    from .offline.retarget import RetargetConfig
-
     ms = replace(RetargetConfig().multistart, num_starts=k, seed=cfg.seed, backend=cfg.backend)
     t0 = time.perf_counter()
     q, _ = multistart_chunked(model.to(torch.float64, "cpu"), w.targets, ms, loss, cfg.chunk_frames)
@@ -200,8 +198,6 @@ def run_multistart(model: RobotModel, w: Workload, loss: LossConfig, k: int, cfg
 
 def run_sequence(model: RobotModel, w: Workload, loss: LossConfig) -> tuple[np.ndarray, float, dict]:
     """``ocra retarget --mode sequence`` on each segment."""
-    from .offline.retarget import RetargetConfig, retarget_targets
-
     m64 = model.to(torch.float64, "cpu")
     bounds = list(w.starts) + [w.frames]
     qs, total, clipped = [], 0.0, 0
@@ -261,8 +257,6 @@ def workload_quality(model: RobotModel, robot_loss: LossConfig, w: Workload, cfg
 
 def run_quality(cfg: QualityConfig = QualityConfig(), echo=print) -> dict:
     """Every method on every workload: ``{"config", "workloads": {name: ...}, "targets": [...]}``."""
-    from .robots import load_robot
-
     out: dict = {"config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()}, "workloads": {}}
     motion_dir = Path(cfg.motion_dir) if cfg.motion_dir else default_motion_dir()
     for name in cfg.robots:

@@ -1,0 +1,80 @@
+"""``ocra bench``: the parsed options (defined in ``ocra_torch.cli``) to a run, its printout and files."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from .config import SUITE, BenchConfig
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    """``--offline`` and ``--quality`` run their own measurement; otherwise the chosen sections."""
+    if args.offline:
+        return _bench_offline(args)
+    if args.quality:
+        return _bench_quality(args)
+    from .run import run_bench
+
+    if args.sections:
+        sections = tuple(args.sections.split(","))
+    else:
+        sections = SUITE if args.compare_reference else BenchConfig.sections
+    batch_sizes = tuple(int(b) for b in args.batch_sizes.split(","))
+    cfg = BenchConfig(
+        robots=tuple(args.robots.split(",")),
+        device=args.device,
+        batch_sizes=batch_sizes,
+        stream_frames=args.frames,
+        cold_frames=args.cold_frames,
+        sections=sections,
+        compare_reference=args.compare_reference,
+        live_repeats=args.repeats,
+        offline_frames=args.offline_frames,
+        offline_chunk=args.offline_chunk,
+        quality_random=args.quality_random,
+        quality_clip_frames=args.quality_clip_frames,
+        best_of=args.best_of,
+        motion_dir=args.motion_dir,
+        backend=args.backend,
+        fk_batch_sizes=batch_sizes,
+    )
+    run_bench(cfg, json_path=args.json, markdown_path=args.markdown)
+    return 0
+
+
+def _bench_offline(args: argparse.Namespace) -> int:
+    from .offline_modes import bench_modes
+
+    motion = getattr(args, "motion", None) or getattr(args, "motion_dir", None)
+    clips = sorted(Path(motion).glob("*.bvh")) if motion else []
+    if motion and not clips:
+        raise FileNotFoundError(f"{motion}: no .bvh clips for --offline")
+    r = bench_modes(tuple(args.robots.split(",")), clips, args.device)
+    if args.json:
+        Path(args.json).write_text(json.dumps(r, indent=2))
+    return 0
+
+
+def _bench_quality(args: argparse.Namespace) -> int:
+    from .quality import QualityConfig, format_markdown, run_quality
+
+    cfg = QualityConfig(
+        robots=tuple(args.robots.split(",")),
+        stream_frames=args.frames,
+        clips=not args.no_clips,
+        motion_dir=args.motion_dir,
+        clip_frames=args.quality_clip_frames,
+        best_of=args.best_of,
+        backend=args.backend,
+    )
+    results = run_quality(cfg)
+    md = format_markdown(results)
+    print(md.split("### Targets", 1)[-1].strip() if "### Targets" in md else "")
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=2))
+    md_path = args.markdown or (str(Path(args.json).with_suffix(".md")) if args.json else None)
+    if md_path:
+        Path(md_path).write_text(md)
+    return 0
