@@ -24,7 +24,7 @@
     joint_states_topic: /joint_states  # sensor_msgs/JointState: the robot's measured joints (read by name)
     watchdog_s: 0.5  # no valid skeleton for this long: stop sending and hold
     loss_kind: exact  # exact | reference (SPEC section 4 as written)
-    warm_solver: auto  # auto (lbfgs where the native kernels build, else slsqp) | lbfgs | slsqp (the reference's)
+    warm_solver: lbfgs  # lbfgs (warm L-BFGS, exact) | slsqp (the reference's)
     max_speed_scale: 1.0  # per-step joint speed limit as a multiple of the URDF velocity (<= 0: off)
     reach_margin: 1.05  # targets farther than margin x robot reach are not solved
     torch_threads: 1  # torch CPU threads (1: fastest for one-frame solves; 0 = torch's default)

@@ -43,7 +43,7 @@ class ControlSettings(RobotSettings, SkeletonSettings):
     alpha: float = param(math.nan, "shape weight (NaN = the robot config's)")
     beta: float = param(math.nan, "orientation weight (NaN = the robot config's)")
     gamma: float = param(math.nan, "end-effector weight (NaN = the robot config's)")
-    warm_solver: str = param("auto", "auto (lbfgs where the native kernels build, else slsqp) | lbfgs | slsqp (the reference's)")
+    warm_solver: str = param("lbfgs", "lbfgs (warm L-BFGS, exact) | slsqp (the reference's)")
     max_speed_scale: float = param(1.0, "per-step joint speed limit as a multiple of the URDF velocity (<= 0: off)")
     reach_margin: float = param(1.05, "targets farther than margin x robot reach are not solved")
     torch_threads: int = param(1, "torch CPU threads (1: fastest for one-frame solves, measured 15 ms vs 108 ms on a busy 2-core CPU; 0 = torch's default)")

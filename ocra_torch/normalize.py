@@ -60,4 +60,9 @@ def within_reach(targets: HumanFrames, arm: ArmProportions, margin: float = 1.0)
     A 1 nm tolerance absorbs rounding, so a straight arm of exactly the robot's length passes.
     """
     s0 = arm.p_root_shoulder.to(dtype=targets.p_hand_m.dtype, device=targets.p_hand_m.device)
-    return (targets.p_hand_m - s0).norm(dim=-1) <= margin * arm.reach_m + 1e-9
+    return (targets.p_hand_m - s0).norm(dim=-1) <= reach_limit_m(arm, margin)
+
+
+def reach_limit_m(arm: ArmProportions, margin: float = 1.0) -> float:
+    """The farthest a target hand may be from the robot shoulder (m): ``margin`` * reach + 1 nm."""
+    return margin * arm.reach_m + 1e-9

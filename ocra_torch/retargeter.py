@@ -19,25 +19,25 @@ import numpy as np
 import torch
 
 from . import native
-from .human import HumanFrames
+from .human import PACKED_SLICES, HumanFrames, packed_problems
 from .loss import LossConfig
-from .normalize import within_reach
+from .normalize import reach_limit_m
 from .objective import fk_targets, ocra_loss
 from .robot import RobotModel
 from .solvers.lbfgs import LbfgsConfig, lbfgs_multistart
 from .solvers.lbfgs_warm import WARM_LBFGS, WarmLbfgs
 from .solvers.slsqp import SlsqpConfig, SlsqpSolver
 
-WARM_SOLVERS = ("auto", "lbfgs", "slsqp")
+WARM_SOLVERS = ("lbfgs", "slsqp")
 WARM_STARTS = ("predict", "previous")
 
 
 @dataclass(frozen=True)
 class RetargeterConfig:
-    # solver for warm-started frames: 'lbfgs' (WarmLbfgs: one warm L-BFGS solve, in the native
-    # kernels about 50 us on the rx200 and exact), 'slsqp' (the reference's solver), or 'auto':
-    # 'lbfgs' where the native kernels build, else 'slsqp' (cheaper than the tensor L-BFGS)
-    warm_solver: str = "auto"
+    # solver for warm-started frames: 'lbfgs' (WarmLbfgs: one warm L-BFGS solve, exact on
+    # reachable targets; one native kernel call, or the torch L-BFGS where the kernel is not
+    # built) or 'slsqp' (the reference's solver, through scipy.optimize.minimize)
+    warm_solver: str = "lbfgs"
     # 'predict': start from the previous solution moved on at its last velocity (constant-velocity
     # prediction, clipped into the limits), which on a smooth stream halves the SLSQP evaluations;
     # 'previous': the previous solution itself (the reference)
@@ -106,11 +106,12 @@ class Retargeter:
         self.cfg = cfg
         self._model64 = model.to(dtype=torch.float64, device="cpu")
         self.warm_solver = cfg.warm_solver
-        if self.warm_solver == "auto":
-            self.warm_solver = "lbfgs" if native.available() else "slsqp"
         self._slsqp = SlsqpSolver(self._model64, loss, cfg.slsqp) if self.warm_solver == "slsqp" else None
         self._warm_lbfgs = WarmLbfgs(model, loss, cfg.warm_lbfgs) if self.warm_solver == "lbfgs" else None
         self._arm = self._model64.proportions()
+        self._p_shoulder0 = self._arm.p_root_shoulder.to("cpu", torch.float64).numpy()
+        self._reach_limit_m = reach_limit_m(self._arm, cfg.reach_margin)
+        self._native = native.objective_for(self._model64, loss).single() if native.available() else None
         self._v_max = self._model64.velocity_np.copy()
         self._q_initial = None if q_initial_rad is None else self._clip(np.asarray(q_initial_rad, dtype=np.float64))
         self.reset()
@@ -155,16 +156,17 @@ class Retargeter:
             dt_now, dt_before = t_s - self._last_t, self._last_t - t_before
         return predict_start(self._warm, q_before, dt_now, dt_before, self._model64.lower_np, self._model64.upper_np)
 
-    def _terms(self, q_rad: np.ndarray, target: HumanFrames) -> tuple[float, float, float, float]:
-        """Loss, eps_s, eps_o, eps_ee at ``q_rad``: one native evaluation where the kernels
-        are built (a few microseconds), else the tensor loss (about a millisecond at B = 1)."""
-        if native.available():
-            tgt = native.target_array(target)
-            f, _, t = native.objective_for(self._model64, self.loss_cfg).evaluate(q_rad[None], tgt, threads=1, terms=True)
-            return float(f[0]), float(t[0, 0]), float(t[0, 1]), float(t[0, 2])
+    def _terms(self, q_rad: np.ndarray, target: HumanFrames, tgt: np.ndarray) -> tuple[float, float, float, float, float]:
+        """Loss, eps_s, eps_o, eps_ee and the EE-to-hand distance (m) at ``q_rad``: one native
+        evaluation where the kernel is built (a few microseconds), else the torch definition."""
+        if self._native is not None:
+            self._native.set_packed_target(tgt)
+            return self._native.terms(q_rad)
         with torch.no_grad():
-            terms = ocra_loss(self._model64, torch.from_numpy(q_rad), target, self.loss_cfg)
-        return float(terms.total), float(terms.eps_s), float(terms.eps_o), float(terms.eps_ee)
+            q = torch.from_numpy(q_rad)
+            terms = ocra_loss(self._model64, q, target, self.loss_cfg)
+            ee = float((self._model64.fk(q).p_root_chain[-1] - target.p_hand_m).norm())
+        return float(terms.total), float(terms.eps_s), float(terms.eps_o), float(terms.eps_ee), ee
 
     def _clip(self, q: np.ndarray) -> np.ndarray:
         return np.clip(q, self._model64.lower_np, self._model64.upper_np)
@@ -184,15 +186,15 @@ class Retargeter:
         t0 = time.perf_counter()
         if target.batch_shape != torch.Size([]):
             raise ValueError(f"Retargeter.solve takes one frame; got batch shape {tuple(target.batch_shape)}")
-        target = target.to(dtype=torch.float64, device="cpu")
-        problems = [what for what, mask in target.problems() if bool(mask)]
+        tgt = target.packed()  # (13,) float64: the checks and the native kernel read this
+        problems = [what for what, mask in packed_problems(tgt) if mask]
         if problems:
             return self._fail(f"invalid input: {problems[0]}", t0)
-        if not bool(within_reach(target, self._arm, self.cfg.reach_margin)):
-            dist = float((target.p_hand_m - self._arm.p_root_shoulder).norm())
-            return self._fail(
-                f"unreachable: hand {dist:.3f} m from the robot shoulder, reach {self._arm.reach_m:.3f} m", t0
-            )
+        dist = float(np.linalg.norm(tgt[PACKED_SLICES["p_hand_m"]] - self._p_shoulder0))
+        if not dist <= self._reach_limit_m:
+            return self._fail(f"unreachable: hand {dist:.3f} m from the robot shoulder, reach {self._arm.reach_m:.3f} m", t0)
+        if target.p_hand_m.dtype != torch.float64 or target.p_hand_m.device.type != "cpu":
+            target = target.to(dtype=torch.float64, device="cpu")
 
         stale = self._last_t is not None and t_s is not None and (t_s - self._last_t) > self.cfg.stale_after_s
         mode = "multistart" if (self._warm is None or stale) else "warm"
@@ -226,9 +228,7 @@ class Retargeter:
             cmd = self._clip(self._last_cmd + delta)
             limited = bool(np.any(np.abs(cmd - q) > 1e-12))
 
-        total, eps_s, eps_o, eps_ee = self._terms(cmd, target)
-        with torch.no_grad():
-            ee = float((self._model64.fk(torch.from_numpy(cmd)).p_root_chain[-1] - target.p_hand_m).norm())
+        total, eps_s, eps_o, eps_ee, ee = self._terms(cmd, target, tgt)
         self._warm_prev = None if mode == "multistart" else (self._warm, self._last_t)
         self._warm = q
         self._last_cmd = cmd

@@ -29,7 +29,7 @@ def _run(rt, targets, t0=0.0, fps=30.0):
     return [rt.solve(targets[k], t0 + k / fps) for k in range(len(targets))]
 
 
-@pytest.mark.parametrize("warm_solver", ["auto", "slsqp", "lbfgs"])
+@pytest.mark.parametrize("warm_solver", ["slsqp", "lbfgs"])
 def test_first_multistart_then_warm_and_tracks(rx200, stream, warm_solver):
     model, cfg = rx200
     q_true, targets = stream
@@ -136,18 +136,11 @@ def test_solver_exception_is_reported_not_raised(rx200, stream, monkeypatch, war
         np.testing.assert_array_equal(rt._last_cmd, cmd)
 
 
-def test_auto_warm_solver_is_lbfgs_with_the_native_kernels_and_slsqp_without(rx200, monkeypatch):
-    model, cfg = rx200
-    monkeypatch.setattr(native, "available", lambda: True)
-    assert Retargeter(model, cfg.loss).warm_solver == "lbfgs"
-    monkeypatch.setattr(native, "available", lambda: False)
-    rt = Retargeter(model, cfg.loss)
-    assert rt.warm_solver == "slsqp" and rt._slsqp is not None and rt._warm_lbfgs is None
-
-
 def test_config_validation():
     with pytest.raises(ValueError, match="warm_solver"):
         RetargeterConfig(warm_solver="adam")
+    with pytest.raises(ValueError, match="warm_solver"):
+        RetargeterConfig(warm_solver="auto")
     with pytest.raises(ValueError, match="max_speed_scale"):
         RetargeterConfig(max_speed_scale=0.0)
 
