@@ -23,19 +23,24 @@ PACKED_SIZE = 13
 
 def packed_problems(x: np.ndarray) -> list[tuple[str, np.ndarray]]:
     """(description, bool mask ``(*b,)``) per kind of problem, for packed frames ``x`` ``(*b, 13)``."""
-    s, e, h, qt = (x[..., sl] for sl in PACKED_SLICES.values())
-    # NaN norms compare False below: a NaN frame is reported once, as non-finite
+    qt = x[..., PACKED_SLICES["quat_hand_xyzw"]]
+    # squared lengths against squared limits; NaN compares False, so a NaN frame is reported
+    # once, as non-finite (few numpy calls: this runs on every live frame)
     with np.errstate(invalid="ignore", over="ignore"):
         nonfinite = ~np.isfinite(x).all(-1)
-        upper = np.sqrt(((e - s) ** 2).sum(-1))
-        fore = np.sqrt(((h - e) ** 2).sum(-1))
-        qn = np.sqrt((qt**2).sum(-1))
+        seg = x[..., 3:9] - x[..., 0:6]  # (elbow - shoulder, hand - elbow)
+        seg2 = seg * seg
+        upper2 = seg2[..., 0:3].sum(-1)
+        fore2 = seg2[..., 3:6].sum(-1)
+        qn2 = (qt * qt).sum(-1)
+    m2 = MIN_SEGMENT_M**2
     return [
         ("a non-finite (NaN or inf) value", nonfinite),
-        (f"a zero-length upper arm (shoulder-elbow < {MIN_SEGMENT_M} m)", upper < MIN_SEGMENT_M),
-        (f"a zero-length forearm (elbow-hand < {MIN_SEGMENT_M} m)", fore < MIN_SEGMENT_M),
-        ("a zero hand quaternion", qn < 1e-9),
-        (f"an unnormalised hand quaternion (|norm - 1| > {QUAT_NORM_TOL})", (np.abs(qn - 1) > QUAT_NORM_TOL) & (qn >= 1e-9)),
+        (f"a zero-length upper arm (shoulder-elbow < {MIN_SEGMENT_M} m)", upper2 < m2),
+        (f"a zero-length forearm (elbow-hand < {MIN_SEGMENT_M} m)", fore2 < m2),
+        ("a zero hand quaternion", qn2 < 1e-18),
+        (f"an unnormalised hand quaternion (|norm - 1| > {QUAT_NORM_TOL})",
+         ((qn2 > (1 + QUAT_NORM_TOL) ** 2) | (qn2 < (1 - QUAT_NORM_TOL) ** 2)) & (qn2 >= 1e-18)),
     ]
 
 

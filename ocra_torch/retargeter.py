@@ -88,7 +88,7 @@ def predict_start(q_last: np.ndarray, q_before: np.ndarray, dt_now: float | None
     scale = 1.0
     if dt_now is not None and dt_before is not None:
         scale = dt_now / dt_before if dt_before > 0 else 0.0
-    return np.clip(q_last + min(max(scale, 0.0), 2.0) * (q_last - q_before), lower, upper)
+    return np.minimum(np.maximum(q_last + min(max(scale, 0.0), 2.0) * (q_last - q_before), lower), upper)
 
 
 class Retargeter:
@@ -113,6 +113,7 @@ class Retargeter:
         self._reach_limit_m = reach_limit_m(self._arm, cfg.reach_margin)
         self._native = native.objective_for(self._model64, loss).single() if native.available() else None
         self._v_max = self._model64.velocity_np.copy()
+        self._lo, self._hi = self._model64.lower_np, self._model64.upper_np
         self._q_initial = None if q_initial_rad is None else self._clip(np.asarray(q_initial_rad, dtype=np.float64))
         self.reset()
 
@@ -169,7 +170,7 @@ class Retargeter:
         return float(terms.total), float(terms.eps_s), float(terms.eps_o), float(terms.eps_ee), ee
 
     def _clip(self, q: np.ndarray) -> np.ndarray:
-        return np.clip(q, self._model64.lower_np, self._model64.upper_np)
+        return np.minimum(np.maximum(q, self._lo), self._hi)
 
     def _lbfgs(self, target: HumanFrames, cfg: LbfgsConfig, warm: np.ndarray) -> np.ndarray:
         m = self.model
@@ -208,7 +209,7 @@ class Retargeter:
                     return self._fail(f"solver: SLSQP did not converge ({r.message})", t0, mode)
                 q = r.q_rad
             else:
-                w = self._warm_lbfgs.solve(target, self._warm_start(t_s))
+                w = self._warm_lbfgs.solve(target, self._warm_start(t_s), packed=tgt)
                 if not w.accepted:
                     return self._fail("solver: warm L-BFGS gave a non-finite loss", t0, mode)
                 q = w.q_rad
@@ -224,7 +225,7 @@ class Retargeter:
             if stale:
                 dt = self.cfg.default_dt_s  # after a gap, move no faster than one nominal step
             step = self.cfg.max_speed_scale * self._v_max * dt
-            delta = np.clip(q - self._last_cmd, -step, step)
+            delta = np.minimum(np.maximum(q - self._last_cmd, -step), step)
             cmd = self._clip(self._last_cmd + delta)
             limited = bool(np.any(np.abs(cmd - q) > 1e-12))
 

@@ -179,7 +179,7 @@ def test_predicted_warm_start_moves_on_at_the_last_velocity(rx200, stream, warm_
         rt = Retargeter(model, cfg.loss, RetargeterConfig(warm_solver=warm_solver, warm_start=mode, max_speed_scale=None))
         solver = rt._slsqp if warm_solver == "slsqp" else rt._warm_lbfgs
         starts, solve = [], solver.solve
-        solver.solve = lambda target, q0, warm=True: (starts.append(np.array(q0)), solve(target, q0, warm=warm))[1]
+        solver.solve = lambda target, q0, warm=True, **kw: (starts.append(np.array(q0)), solve(target, q0, warm=warm, **kw))[1]
         times = [0.0, 1 / 30, 2 / 30, 4 / 30, 5 / 30]  # a frame skipped before the fourth
         res = [rt.solve(targets[k], t) for k, t in enumerate(times)]
         assert all(r.ok for r in res)

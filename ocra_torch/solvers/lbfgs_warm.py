@@ -53,8 +53,9 @@ class WarmLbfgs:
             self._lo, self._hi = m64.lower_np, m64.upper_np
             self._kernel = native.objective_for(m64, loss).single_lbfgs(self.cfg)
 
-    def solve(self, target: HumanFrames, q0_rad, warm: bool = True) -> WarmResult:
-        """Solve one frame (batch shape ``()``) from ``q0_rad`` (clipped into the limits)."""
+    def solve(self, target: HumanFrames, q0_rad, warm: bool = True, packed: np.ndarray | None = None) -> WarmResult:
+        """Solve one frame (batch shape ``()``) from ``q0_rad`` (clipped into the limits);
+        ``packed``: the frame's ``target.packed()`` where the caller has it already."""
         if target.batch_shape != torch.Size([]):
             raise ValueError(f"WarmLbfgs solves one frame; got batch shape {tuple(target.batch_shape)}")
         max_iter = self.cfg.max_iter if warm else self.cold_max_iter
@@ -65,8 +66,8 @@ class WarmLbfgs:
             q = res.q_rad[0].detach().to("cpu", torch.float64).numpy()
             f = float(res.terms.total[0])
             return WarmResult(q, f, math.isfinite(f) and bool(np.isfinite(q).all()), res.iterations, self.backend)
-        self._kernel.set_target(native.target_array(target))
+        self._kernel.set_target(target.packed() if packed is None else packed)
         z0 = self._rp.z(np.asarray(q0_rad, dtype=np.float64), START_MARGIN)
         z, f, it = self._kernel.solve(z0, max_iter)
-        q = np.clip(self._rp.q(z), self._lo, self._hi)
+        q = np.minimum(np.maximum(self._rp.q(z), self._lo), self._hi)
         return WarmResult(q, f, math.isfinite(f) and bool(np.isfinite(q).all()), it, "native")

@@ -48,7 +48,7 @@ class Reparam:
     def _lib(self, x):
         """``(where, sin, cos, asin, clip, bounded, c, r, r_div)`` for the array type of ``x``."""
         if isinstance(x, np.ndarray):
-            return (np.where, np.sin, np.cos, np.arcsin, np.clip, *self._np)
+            return (np.where, np.sin, np.cos, np.arcsin, _np_clip, *self._np)
         return (torch.where, torch.sin, torch.cos, torch.asin, torch.clamp, self.bounded, self.c, self.r, self._r_div)
 
     def q(self, z):
@@ -68,6 +68,11 @@ class Reparam:
         where, _, _, asin, clip, b, c, _, r_div = self._lib(q)
         one = 1.0 - margin
         return where(b, asin(clip((q - c) / r_div, -one, one)), q)
+
+
+def _np_clip(x, lo, hi):
+    # two ufuncs: np.clip's Python wrapper costs more than the maths on a live frame's few joints
+    return np.minimum(np.maximum(x, lo), hi)
 
 
 def ocra_evaluate(
