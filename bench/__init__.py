@@ -5,7 +5,7 @@
   performance suite (``--compare-reference``), ``report`` its markdown; ``workloads``: the
   streams, sequences, random targets and clips they run on.
 - ``quality``: ``ocra bench --quality``; ``offline_modes``: ``ocra bench --offline``.
-- ``cli``: the ``ocra bench`` handler (its options are defined in ``ocra_torch.cli``).
+- ``cli``: the ``ocra bench`` handler (its options are defined in ``ocra_torch.app.cli``).
 
 Dependencies go one way: bench imports the library core, ``ocra_torch.offline`` and
 ``ocra_torch.parity`` (the reference, and ``parity.inputs`` shared with the parity suite);

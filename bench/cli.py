@@ -1,4 +1,4 @@
-"""``ocra bench``: the parsed options (defined in ``ocra_torch.cli``) to a run, its printout and files."""
+"""``ocra bench``: the parsed options (defined in ``ocra_torch.app.cli``) to a run, its printout and files."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """FK + loss + gradient cost per configuration, and a floor for it on this machine.
 
 Measured at each batch size: the native C kernels (``ocra_torch.native``) and the torch path
-(``ocra_torch.objective.loss_and_grad``: the FK and loss as tensor operations, the gradient by
+(``ocra_torch.loss.objective.loss_and_grad``: the FK and loss as tensor operations, the gradient by
 autograd).
 
 **Floor.** ``count_ops`` runs the torch evaluation (forward and autograd's backward) once under a
@@ -27,9 +27,9 @@ import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
 from .. import native
-from ..loss import LossConfig
-from ..objective import fk_targets, flat_targets, loss_and_grad, ocra_loss
-from ..robot import RobotModel
+from ..loss.terms import LossConfig
+from ..loss.objective import fk_targets, flat_targets, loss_and_grad, ocra_loss
+from ..model.robot import RobotModel
 
 _FREE = {
     "view", "_unsafe_view", "reshape", "expand", "permute", "transpose", "t", "unsqueeze", "squeeze", "select", "slice",

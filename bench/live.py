@@ -30,11 +30,11 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from ..loss import LossConfig
-from ..objective import ee_error_m
+from ..loss.terms import LossConfig
+from ..loss.objective import ee_error_m
 from ..retargeter import Retargeter
 from ..parity.inputs import reference_args
-from ..robot import RobotModel
+from ..model.robot import RobotModel
 from ..solvers.lbfgs import LbfgsConfig, lbfgs_multistart
 from ..solvers.lbfgs_warm import WarmLbfgs
 from ..solvers.slsqp import REFERENCE_FTOL, SlsqpConfig, SlsqpSolver

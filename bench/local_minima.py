@@ -19,10 +19,10 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from ..human import HumanFrames
-from ..loss import LossConfig
+from ..targets.human import HumanFrames
+from ..loss.terms import LossConfig
 from ..parity.inputs import reference_args
-from ..robot import RobotModel
+from ..model.robot import RobotModel
 from ..solvers.lbfgs import LbfgsConfig, lbfgs_multistart
 
 GAP = 1e-4

@@ -25,11 +25,11 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-from ..human import HumanFrames
-from ..loss import LossConfig, LossTerms
-from ..objective import ee_error_m
+from ..targets.human import HumanFrames
+from ..loss.terms import LossConfig, LossTerms
+from ..loss.objective import ee_error_m
 from ..parity.inputs import reference_args
-from ..robot import RobotModel
+from ..model.robot import RobotModel
 from ..solvers.lbfgs import LbfgsConfig, MultiStartResult, lbfgs_multistart, sweep_refine
 from .workloads import stream_targets
 

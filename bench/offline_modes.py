@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..demo import motion_to_frames
-from ..human import HumanFrames
-from ..motion import demo_arm_motion
+from ..app.demo import motion_to_frames
+from ..targets.human import HumanFrames
+from ..targets.motion import demo_arm_motion
 from ..offline.inputs import load_clip
 from ..offline.retarget import RetargetConfig, prepare_targets, retarget_clip
 from ..parity.inputs import reference_args

@@ -37,17 +37,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..human import HumanFrames
-from ..loss import LossConfig
-from ..normalize import normalize_to_robot
-from ..objective import ocra_loss
+from ..targets.human import HumanFrames
+from ..loss.terms import LossConfig
+from ..targets.normalize import normalize_to_robot
+from ..loss.objective import ocra_loss
 from ..offline.bvh import arm_frames, read_bvh
 from ..offline.retarget import RetargetConfig, retarget_targets
 from ..offline.sequence import velocity_violations
 from ..retargeter import predict_start
-from ..robot import RobotModel
+from ..model.robot import RobotModel
 from ..robots import load_robot
-from ..rotations import matrix_to_quat_wxyz, quat_wxyz_to_xyzw
+from ..model.rotations import matrix_to_quat_wxyz, quat_wxyz_to_xyzw
 from ..solvers.lbfgs_warm import WarmLbfgs
 from ..solvers.slsqp import REFERENCE_FTOL, SlsqpConfig, SlsqpSolver
 from .local_minima import multistart_chunked, multistart_losses

@@ -13,10 +13,10 @@ import time
 import numpy as np
 import torch
 
-from ..loss import LossConfig
-from ..objective import ee_error_m, fk_targets, flat_targets, loss_and_grad
+from ..loss.terms import LossConfig
+from ..loss.objective import ee_error_m, fk_targets, flat_targets, loss_and_grad
 from ..parity.inputs import smooth_stream
-from ..robot import RobotModel
+from ..model.robot import RobotModel
 from ..solvers.lbfgs import LbfgsConfig, lbfgs_multistart
 from ..solvers.slsqp import SlsqpSolver
 from .config import BenchConfig

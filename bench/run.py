@@ -20,7 +20,7 @@ from pathlib import Path
 
 import torch
 
-from ..robot import RobotModel
+from ..model.robot import RobotModel
 from ..robots import load_config, load_robot
 from .config import ALL_SECTIONS, QUICK, SUITE, BenchConfig
 from .quick import bench_batches, bench_cold_slsqp, bench_fk_grad, bench_stream, format_robot

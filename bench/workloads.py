@@ -23,11 +23,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..human import HumanFrames
-from ..normalize import normalize_to_robot
-from ..objective import fk_targets
+from ..targets.human import HumanFrames
+from ..targets.normalize import normalize_to_robot
+from ..loss.objective import fk_targets
 from ..offline.bvh import arm_frames, read_bvh
-from ..robot import RobotModel
+from ..model.robot import RobotModel
 
 STREAM_FPS = 30.0
 _FREQ_HZ = (0.1, 0.17, 0.23, 0.29, 0.13, 0.19, 0.11)

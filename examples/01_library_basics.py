@@ -13,9 +13,9 @@ import argparse
 
 import torch
 
-from ocra_torch.human import HumanFrames
-from ocra_torch.normalize import normalize_to_robot
-from ocra_torch.objective import fk_targets
+from ocra_torch.targets.human import HumanFrames
+from ocra_torch.targets.normalize import normalize_to_robot
+from ocra_torch.loss.objective import fk_targets
 from ocra_torch.retargeter import Retargeter
 from ocra_torch.robots import load_robot
 from ocra_torch.solvers.lbfgs import LbfgsConfig, lbfgs_multistart

@@ -16,12 +16,12 @@ import argparse
 
 import numpy as np
 
-from ocra_torch.human import HumanFrames
-from ocra_torch.motion import demo_arm_motion
-from ocra_torch.normalize import normalize_to_robot
+from ocra_torch.targets.human import HumanFrames
+from ocra_torch.targets.motion import demo_arm_motion
+from ocra_torch.targets.normalize import normalize_to_robot
 from ocra_torch.retargeter import Retargeter
 from ocra_torch.robots import load_robot
-from ocra_torch.trajectory import TERM_COLUMNS, Trajectory, write_npz
+from ocra_torch.io.trajectory import TERM_COLUMNS, Trajectory, write_npz
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -30,7 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ee", required=True, help="the end-effector link")
     ap.add_argument("--duration", type=float, default=8.0, help="demo motion length in seconds (default 8)")
     ap.add_argument("--fps", type=float, default=30.0, help="demo motion frame rate (default 30)")
-    ap.add_argument("--out", default=None, help="write the joint trajectory as .npz (ocra_torch.trajectory format)")
+    ap.add_argument("--out", default=None, help="write the joint trajectory as .npz (ocra_torch.io.trajectory format)")
     args = ap.parse_args(argv)
 
     model, cfg = load_robot(urdf=args.urdf, ee_link=args.ee)

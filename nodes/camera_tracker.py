@@ -19,7 +19,7 @@ from geometry_msgs.msg import PoseArray
 from rclpy.node import Node
 from std_msgs.msg import Bool, String
 
-from ocra_torch.normalize import NormalizeConfig, normalize_to_robot
+from ocra_torch.targets.normalize import NormalizeConfig, normalize_to_robot
 from ocra_torch.tracking import (
     ArmTracker,
     CalibrationConfig,

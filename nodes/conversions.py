@@ -20,7 +20,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from ocra_torch.human import HumanFrames
+from ocra_torch.targets.human import HumanFrames
 
 SOLVE_INFO_FIELDS = ("ok", "loss", "eps_s", "eps_o", "eps_ee", "ee_error_m", "solve_time_s", "rate_limited", "skeleton_stamp_s")
 

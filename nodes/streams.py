@@ -11,9 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ocra_torch.human import HumanFrames
-from ocra_torch.motion import demo_arm_motion
-from ocra_torch.rotations import matrix_to_quat_xyzw_np
+from ocra_torch.targets.human import HumanFrames
+from ocra_torch.targets.motion import demo_arm_motion
+from ocra_torch.model.rotations import matrix_to_quat_xyzw_np
 
 MODES = ("arc", "demo", "replay")
 
@@ -58,7 +58,7 @@ def arc_clip(fps: float = 30.0, period_s: float = 5.0, upper_arm_m: float = 0.30
 
 
 def demo_clip(fps: float = 30.0, duration_s: float = 8.0, side: str = "right") -> SkeletonClip:
-    """The built-in demo motion (``ocra_torch.motion``: reach, wave, circle)."""
+    """The built-in demo motion (``ocra_torch.targets.motion``: reach, wave, circle)."""
     m = demo_arm_motion(fps=fps, duration_s=duration_s, side=side)
     frames = HumanFrames.from_arrays(m.p_shoulder_m, m.p_elbow_m, m.p_hand_m, m.quat_hand_xyzw, side=side)
     return SkeletonClip(np.asarray(m.t_s), frames, None, "demo")

@@ -19,11 +19,11 @@ import numpy as np
 import torch
 
 from . import native
-from .human import PACKED_SLICES, HumanFrames, packed_problems
-from .loss import LossConfig
-from .normalize import reach_limit_m
-from .objective import fk_targets, ocra_loss
-from .robot import RobotModel
+from .targets.human import PACKED_SLICES, HumanFrames, packed_problems
+from .loss.terms import LossConfig
+from .targets.normalize import reach_limit_m
+from .loss.objective import fk_targets, ocra_loss
+from .model.robot import RobotModel
 from .solvers.lbfgs import LbfgsConfig, lbfgs_multistart
 from .solvers.lbfgs_warm import WARM_LBFGS, WarmLbfgs
 from .solvers.slsqp import SlsqpConfig, SlsqpSolver

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_dir
+from ..io.atomic import atomic_dir
 
 SKELETON_TOPIC = "/human/skeletal_data"
 GRIPPER_TOPIC = "/human/gripper_cmd"

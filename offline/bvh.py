@@ -3,7 +3,7 @@
 ``read_bvh`` parses a BVH file (hierarchy + motion) into a :class:`BvhMotion`;
 :meth:`BvhMotion.global_transforms` runs forward kinematics for every frame;
 :func:`arm_frames` turns one arm of the skeleton into the solver's input
-(:class:`ocra_torch.human.HumanFrames`, metres, robot axes x forward, y left, z up).
+(:class:`ocra_torch.targets.human.HumanFrames`, metres, robot axes x forward, y left, z up).
 
 BVH conventions used here
 -------------------------
@@ -36,7 +36,7 @@ Positions are scaled to metres (``units``) and expressed in robot axes
 
 Hand frame
 ----------
-The product's hand-frame convention (``ocra_torch.motion``): x along the hand
+The product's hand-frame convention (``ocra_torch.targets.motion``): x along the hand
 pointing away from the body; for the right hand y from the pinky side to the
 index side and z = x x y out of the back of the hand; the left hand is the mirror
 image ``M R M`` (``M = diag(1, -1, 1)``), i.e. x along the hand, z still out of
@@ -70,7 +70,7 @@ frames):
 * y = z x x for both hands, which with the choices above gives pinky -> index
   for the right hand and index -> pinky for the left, as the product wants.
 
-The quaternion is made with :func:`ocra_torch.rotations.matrix_to_quat_xyzw_np`
+The quaternion is made with :func:`ocra_torch.model.rotations.matrix_to_quat_xyzw_np`
 and flipped where needed so that consecutive frames have a non-negative dot.
 """
 
@@ -85,8 +85,8 @@ from numbers import Real
 import numpy as np
 import torch
 
-from ocra_torch.human import HumanFrames
-from ocra_torch.rotations import matrix_to_quat_xyzw_np
+from ocra_torch.targets.human import HumanFrames
+from ocra_torch.model.rotations import matrix_to_quat_xyzw_np
 
 __all__ = [
     "BvhError",

@@ -1,7 +1,7 @@
 """One entry point for every recorded input: BVH, rosbag2, CSV / NPZ keypoints, video.
 
 :func:`load_clip` picks the reader from the path and returns a :class:`MotionClip`: frame
-times and one arm as :class:`~ocra_torch.human.HumanFrames` (metres, robot axes, not yet
+times and one arm as :class:`~ocra_torch.targets.human.HumanFrames` (metres, robot axes, not yet
 normalised), with the gripper state where the source has one. Frames that cannot be used
 (NaN, no detection, a bad message) stay in the clip as NaN rows, so times stay aligned and
 the solver skips them. Every reader raises ``ValueError`` (or ``FileNotFoundError``) naming
@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..human import HumanFrames
+from ..targets.human import HumanFrames
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
 INPUT_KINDS = ("bvh", "bag", "csv", "npz", "video")

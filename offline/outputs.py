@@ -1,7 +1,7 @@
 """What one retargeted input leaves on disk, and how a later run knows it is complete.
 
 Per input, in its own folder ``OUT/<name>/``: ``<name>.npz`` and ``<name>.csv`` (the joint
-trajectory, :mod:`ocra_torch.trajectory`), optionally ``<name>.rrd`` (rerun recording of the
+trajectory, :mod:`ocra_torch.io.trajectory`), optionally ``<name>.rrd`` (rerun recording of the
 human chain and the robot), ``<name>.png`` (joint angles and loss terms over time) and
 ``<name>_joint_states/`` (rosbag2 of sensor_msgs/JointState), and last ``<name>.summary.json``.
 
@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_write_text
-from ..trajectory import write_csv, write_npz
+from ..io.atomic import atomic_write_text
+from ..io.trajectory import write_csv, write_npz
 
 SUMMARY_VERSION = 1
 

@@ -26,15 +26,15 @@ import numpy as np
 import torch
 
 from .. import native
-from ..human import HumanFrames
-from ..loss import LossConfig
-from ..normalize import NormalizeConfig, normalize_to_robot, within_reach
-from ..objective import ee_error_m, ocra_loss
+from ..targets.human import HumanFrames
+from ..loss.terms import LossConfig
+from ..targets.normalize import NormalizeConfig, normalize_to_robot, within_reach
+from ..loss.objective import ee_error_m, ocra_loss
 from ..retargeter import Retargeter, RetargeterConfig
-from ..robot import RobotModel
+from ..model.robot import RobotModel
 from ..solvers.lbfgs import LbfgsConfig, lbfgs_multistart, resolve_backend, sweep_refine
 from ..solvers.slsqp import SlsqpConfig
-from ..trajectory import Trajectory
+from ..io.trajectory import Trajectory
 from .sequence import (
     SequenceConfig,
     enforce_velocity,

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import torch
 
-from ..atomic import atomic_write_text
+from ..io.atomic import atomic_write_text
 from ..config import from_dict, load_yaml
 from .inputs import VIDEO_SUFFIXES, InputConfig, input_kind, load_clip
 from .outputs import OutputConfig, clip_summary, fingerprint, is_complete, output_name, settings_digest, write_outputs

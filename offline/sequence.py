@@ -29,10 +29,10 @@ import numpy as np
 import torch
 
 from .. import native
-from ..human import HumanFrames
-from ..loss import LossConfig
-from ..objective import flat_targets, loss_and_grad
-from ..robot import RobotModel
+from ..targets.human import HumanFrames
+from ..loss.terms import LossConfig
+from ..loss.objective import flat_targets, loss_and_grad
+from ..model.robot import RobotModel
 from ..solvers.lbfgs import LbfgsConfig
 from ..solvers.lbfgs_step import LbfgsStep
 from ..solvers.reparam import START_MARGIN, Reparam

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_write
+from ..io.atomic import atomic_write
 
 POINTS = ("shoulder", "elbow", "hand")
 CSV_COLUMNS = (

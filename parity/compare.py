@@ -15,11 +15,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..human import HumanFrames
-from ..objective import fk_targets, ocra_loss
-from ..robot import RobotModel
+from ..targets.human import HumanFrames
+from ..loss.objective import fk_targets, ocra_loss
+from ..model.robot import RobotModel
 from ..robots import RobotConfig
-from ..rotations import matrix_to_quat_wxyz
+from ..model.rotations import matrix_to_quat_wxyz
 from ..solvers.slsqp import SlsqpSolver
 from .inputs import reference_args, smooth_stream
 from .reference import ReferenceOCRA, ReferenceSettings

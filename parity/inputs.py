@@ -11,8 +11,8 @@ import math
 import numpy as np
 import torch
 
-from ..human import HumanFrames
-from ..robot import RobotModel
+from ..targets.human import HumanFrames
+from ..model.robot import RobotModel
 
 
 def reference_args(targets: HumanFrames) -> tuple[np.ndarray, ...]:

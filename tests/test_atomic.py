@@ -4,7 +4,7 @@ import os
 
 import pytest
 
-from ocra_torch.atomic import atomic_dir, atomic_write, atomic_write_text
+from ocra_torch.io.atomic import atomic_dir, atomic_write, atomic_write_text
 
 
 def test_atomic_write_creates_file_with_umask_permissions(tmp_path):

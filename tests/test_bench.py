@@ -14,7 +14,7 @@ from ocra_torch.bench import SUITE, BenchConfig, reference_chain_model, run_benc
 from ocra_torch.bench.fk import count_ops
 from ocra_torch.bench.report import markdown_report
 from ocra_torch.bench.workloads import stream_q, stream_targets
-from ocra_torch.cli import main
+from ocra_torch.app.cli import main
 from ocra_torch.robots import load_robot
 
 TINY = ["--frames", "6", "--repeats", "1", "--offline-frames", "24", "--offline-chunk", "12", "--quality-random", "6",
@@ -55,8 +55,11 @@ def _check_suite(data: dict, robots, with_reference: bool):
         r = data["robots"][name]
         assert set(SUITE) <= set(r)
         live = r["live"]["reference_chain"]["solvers"]
-        want = {"slsqp_reference_loss", "slsqp_exact_loss", "slsqp_exact_loss_default", "warm_lbfgs_exact_loss", "multistart_k16"} | ({"reference_slsqp"} if with_reference else set())
+        want = {"slsqp_reference_loss", "slsqp_exact_loss", "slsqp_exact_loss_default", "warm_lbfgs_exact_loss", "multistart_k16",
+                "retargeter_end_to_end"} | ({"reference_slsqp"} if with_reference else set())
         assert set(live) == want
+        e2e = r["live"]["default_chain"]["solvers"]["retargeter_end_to_end"]
+        assert e2e["ee_error_median_mm"] < 1.0  # the product's live frame tracks the reachable stream
         for v in live.values():
             assert v["median_ms"] > 0 and v["p99_ms"] >= v["median_ms"] and math.isfinite(v["ee_error_median_mm"])
         assert r["offline"]["multistart"]["frames_per_s"] > 0 and r["offline"]["multistart_exact"]["frames_per_s"] > 0
@@ -74,6 +77,7 @@ def _check_suite(data: dict, robots, with_reference: bool):
             assert "reference_slsqp" in q["random"]["reference"]
     names = {t["target"] for t in data["targets"]}
     assert any("p99" in n for n in names) == with_reference
+    assert any("Retargeter.solve end to end" in n for n in names) == with_reference
     assert all(isinstance(t["met"], bool) for t in data["targets"])
 
 

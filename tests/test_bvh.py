@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from ocra_torch.human import HumanFrames
+from ocra_torch.targets.human import HumanFrames
 from ocra_torch.offline.bvh import (
     JOINT_MAPS,
     BvhError,
@@ -18,7 +18,7 @@ from ocra_torch.offline.bvh import (
     detect_joint_map,
     read_bvh,
 )
-from ocra_torch.rotations import quat_xyzw_to_matrix_np
+from ocra_torch.model.rotations import quat_xyzw_to_matrix_np
 
 MOTION_DIR = Path(__file__).resolve().parents[2] / "shared" / "motion"
 

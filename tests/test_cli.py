@@ -8,13 +8,13 @@ import sys
 import numpy as np
 import pytest
 
-from ocra_torch.cli import main
+from ocra_torch.app.cli import main
 from ocra_torch.robots import load_robot
-from ocra_torch.trajectory import read_npz
+from ocra_torch.io.trajectory import read_npz
 
 
 def test_help_lists_subcommands():
-    out = subprocess.run([sys.executable, "-m", "ocra_torch.cli", "--help"], capture_output=True, text=True, check=True)
+    out = subprocess.run([sys.executable, "-m", "ocra_torch.app.cli", "--help"], capture_output=True, text=True, check=True)
     for cmd in ("demo", "robots", "bench"):
         assert cmd in out.stdout
 

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import pytest
 
 from ocra_torch.config import from_dict, load_yaml, to_dict
-from ocra_torch.loss import LOSS_KINDS, LossConfig
+from ocra_torch.loss.terms import LOSS_KINDS, LossConfig
 from ocra_torch.robots import RobotConfig
 
 

@@ -262,7 +262,7 @@ def unit(v: np.ndarray) -> np.ndarray:
 
 
 def test_04_custom_urdf_arm(tmp_path):
-    from ocra_torch.motion import demo_arm_motion  # the input motion the script retargets
+    from ocra_torch.targets.motion import demo_arm_motion  # the input motion the script retargets
 
     traj = tmp_path / "demo.npz"
     duration_s, fps = 8.0, 30.0

@@ -1,4 +1,4 @@
-"""Tests for ocra_torch.human (HumanFrames: shapes, construction, mirroring, validation)."""
+"""Tests for ocra_torch.targets.human (HumanFrames: shapes, construction, mirroring, validation)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from ocra_torch.human import HumanFrames
-from ocra_torch.rotations import quat_wxyz_to_matrix, quat_xyzw_to_wxyz
+from ocra_torch.targets.human import HumanFrames
+from ocra_torch.model.rotations import quat_wxyz_to_matrix, quat_xyzw_to_wxyz
 
 F64 = torch.float64
 M = np.diag([1.0, -1.0, 1.0])

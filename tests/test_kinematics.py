@@ -1,4 +1,4 @@
-"""The chain product (ocra_torch.kinematics): FK against the independent numpy oracle, and
+"""The chain product (ocra_torch.model.kinematics): FK against the independent numpy oracle, and
 autograd through it against finite differences.
 
 The general arm below has what the built-in robots lack: joint axes that are no coordinate
@@ -12,8 +12,8 @@ import pytest
 import torch
 
 from reference_fk import ReferenceFK
-from ocra_torch.kinematics import align_z_to
-from ocra_torch.robot import RobotModel
+from ocra_torch.model.kinematics import align_z_to
+from ocra_torch.model.robot import RobotModel
 from ocra_torch.robots import load_robot
 
 GENERAL_ARM = """<?xml version="1.0"?>

@@ -1,4 +1,4 @@
-"""The torch definition of FK + loss + gradient (``ocra_torch.objective``: ``model.fk`` and
+"""The torch definition of FK + loss + gradient (``ocra_torch.loss.objective``: ``model.fk`` and
 ``ocra_terms`` under autograd) against central finite differences, at generic points and at
 the edge cases (exact matches, identity orientation, zero-length segments, joints on limits).
 
@@ -12,8 +12,8 @@ from dataclasses import replace
 import pytest
 import torch
 
-from ocra_torch.human import HumanFrames
-from ocra_torch.objective import fk_targets, flat_targets, loss_and_grad, ocra_loss
+from ocra_torch.targets.human import HumanFrames
+from ocra_torch.loss.objective import fk_targets, flat_targets, loss_and_grad, ocra_loss
 from ocra_torch.robots import load_robot
 
 KINDS = ("exact", "reference")
@@ -54,7 +54,7 @@ def central_differences(model, q, tg, lc, h=1e-6):
 def general_model(tmp_path):
     from test_kinematics import GENERAL_ARM, GENERAL_CHAIN
 
-    from ocra_torch.robot import RobotModel
+    from ocra_torch.model.robot import RobotModel
 
     path = tmp_path / "general.urdf"
     path.write_text(GENERAL_ARM)
@@ -75,7 +75,7 @@ def test_gradient_matches_finite_differences(name, chain, kind):
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_general_arm_with_mimic_prismatic_and_continuous_joints(kind, tmp_path):
-    from ocra_torch.loss import LossConfig
+    from ocra_torch.loss.terms import LossConfig
 
     model = general_model(tmp_path)
     lc = LossConfig(kind=kind)

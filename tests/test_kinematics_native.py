@@ -16,8 +16,8 @@ import torch
 
 from ocra_torch import native
 from ocra_torch.native import layout, loader
-from ocra_torch.objective import ee_error_m, flat_targets, fk_targets, loss_and_grad, ocra_loss
-from ocra_torch.robot import RobotModel
+from ocra_torch.loss.objective import ee_error_m, flat_targets, fk_targets, loss_and_grad, ocra_loss
+from ocra_torch.model.robot import RobotModel
 from ocra_torch.robots import load_robot
 from ocra_torch.solvers.lbfgs import LbfgsConfig, lbfgs_multistart, resolve_backend, sweep_refine
 

@@ -18,7 +18,7 @@ ROOTS = {"ocra_torch": "ocra_torch", "ocra_torch.bench": "bench", "ocra_torch.pa
 NOT_CORE_INSIDE = ("ocra_torch.tracking", "ocra_torch.viz")
 APP_PACKAGES = ("ocra_torch.bench", "ocra_torch.parity", "ocra_torch.offline", "ocra_torch.nodes")
 # the command front end dispatches to every subpackage, each only inside its subcommand
-FRONT_END = "ocra_torch.cli"
+FRONT_END = "ocra_torch.app.cli"
 
 
 def _module_name(package: str, folder: Path, path: Path) -> str:
@@ -78,13 +78,13 @@ def _core(graph) -> list[str]:
 def test_the_scan_sees_the_modules_and_their_imports(graph):
     core = _core(graph)
     # not vacuous: the scan found the core, both packages, and imports of each kind
-    for m in ("ocra_torch.objective", "ocra_torch.robot", "ocra_torch.solvers.lbfgs", "ocra_torch.cli"):
+    for m in ("ocra_torch.loss.objective", "ocra_torch.model.robot", "ocra_torch.solvers.lbfgs", "ocra_torch.app.cli"):
         assert m in core
     assert len(core) >= 20
     for m in ("ocra_torch.bench", "ocra_torch.bench.run", "ocra_torch.bench.quality", "ocra_torch.parity.compare",
               "ocra_torch.parity.inputs"):  # fmt: skip
         assert m in graph
-    assert ("ocra_torch.robot", True) in graph["ocra_torch.objective"]  # relative, module level
+    assert ("ocra_torch.model.robot", True) in graph["ocra_torch.loss.objective"]  # relative, module level
     assert ("ocra_torch.bench.cli", False) in graph[FRONT_END]  # relative, inside a function
     assert ("ocra_torch.parity.compare", False) in graph["ocra_torch.bench.run"]  # two levels up, lazy
 

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from ocra_torch.loss import LossConfig
-from ocra_torch.objective import ee_error_m, fk_targets, ocra_loss
+from ocra_torch.loss.terms import LossConfig
+from ocra_torch.loss.objective import ee_error_m, fk_targets, ocra_loss
 from ocra_torch.robots import builtin_robots, load_robot
 from ocra_torch.solvers.lbfgs import LbfgsConfig, lbfgs_multistart, make_starts
 from ocra_torch.solvers.lbfgs_step import LbfgsStep

@@ -11,7 +11,7 @@ import torch
 from ocra_torch import native
 from ocra_torch.bench.quality import errors
 from ocra_torch.bench.workloads import stream_q
-from ocra_torch.objective import fk_targets
+from ocra_torch.loss.objective import fk_targets
 from ocra_torch.retargeter import predict_start
 from ocra_torch.robots import load_robot
 from ocra_torch.solvers.lbfgs import LbfgsConfig

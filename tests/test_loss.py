@@ -1,4 +1,4 @@
-"""Tests for ocra_torch.loss and ocra_torch.objective (the OCRA loss, SPEC section 4).
+"""Tests for ocra_torch.loss.terms and ocra_torch.loss.objective (the OCRA loss, SPEC section 4).
 
 Expected values are computed by hand (closed forms with ``math``) or by a small NumPy
 transcription of the SPEC formulas below, never by calling the library's own helpers.
@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 import torch
 
-from ocra_torch.human import HumanFrames
-from ocra_torch.loss import LossConfig, LossTerms, ocra_terms, segment_distances, softmin_exact, softmin_reference
-from ocra_torch.objective import ee_error_m, fk_targets, ocra_loss
+from ocra_torch.targets.human import HumanFrames
+from ocra_torch.loss.terms import LossConfig, LossTerms, ocra_terms, segment_distances, softmin_exact, softmin_reference
+from ocra_torch.loss.objective import ee_error_m, fk_targets, ocra_loss
 from ocra_torch.robots import load_robot
 
 F64 = torch.float64

@@ -1,13 +1,13 @@
-"""Tests for ocra_torch.motion (procedural demo arm motion)."""
+"""Tests for ocra_torch.targets.motion (procedural demo arm motion)."""
 
 import math
 
 import numpy as np
 import pytest
 
-from ocra_torch.motion import ArmMotion, demo_arm_motion
-from ocra_torch.rotations import matrix_to_quat_xyzw_np as rotmat_to_quat_xyzw
-from ocra_torch.rotations import quat_xyzw_to_matrix_np as quat_xyzw_to_rotmat
+from ocra_torch.targets.motion import ArmMotion, demo_arm_motion
+from ocra_torch.model.rotations import matrix_to_quat_xyzw_np as rotmat_to_quat_xyzw
+from ocra_torch.model.rotations import quat_xyzw_to_matrix_np as quat_xyzw_to_rotmat
 
 M = np.diag([1.0, -1.0, 1.0])
 
@@ -201,7 +201,7 @@ def test_quaternions_unit_and_sign_continuous(kw):
 
 
 def test_sign_continuity_helper_flips_hemisphere_jumps():
-    from ocra_torch.motion import _make_sign_continuous
+    from ocra_torch.targets.motion import _make_sign_continuous
 
     ang = np.linspace(0.0, 4.0 * np.pi, 200)  # two full turns about z
     q = np.stack([0 * ang, 0 * ang, np.sin(ang / 2), np.cos(ang / 2)], axis=1)

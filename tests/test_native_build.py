@@ -16,7 +16,7 @@ import torch
 
 from ocra_torch import native
 from ocra_torch.native import layout, loader
-from ocra_torch.objective import fk_targets
+from ocra_torch.loss.objective import fk_targets
 from ocra_torch.robots import load_robot
 
 REPO = Path(__file__).resolve().parents[1]

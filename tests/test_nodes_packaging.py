@@ -243,7 +243,7 @@ def test_watchdog_latest_slot_and_command_clock():
 
 
 def test_loss_and_retargeter_config_from_parameters():
-    from ocra_torch.loss import LossConfig
+    from ocra_torch.loss.terms import LossConfig
     from ocra_torch.nodes.control import loss_config, retargeter_config
     from ocra_torch.nodes.settings import SimSettings
 
@@ -255,7 +255,7 @@ def test_loss_and_retargeter_config_from_parameters():
 
 
 def test_target_maker_mirrors_a_left_arm_and_normalises():
-    from ocra_torch.human import HumanFrames
+    from ocra_torch.targets.human import HumanFrames
     from ocra_torch.robots import load_robot
     from ocra_torch.tracking.target import TargetMaker
 

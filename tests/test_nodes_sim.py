@@ -44,7 +44,7 @@ def fk_skeleton(model, q: np.ndarray):
     """(T, 3, 3) shoulder/elbow/EE landmark positions and (T, 4) EE quaternions (x, y, z, w)."""
     import torch
 
-    from ocra_torch.rotations import matrix_to_quat_xyzw_np
+    from ocra_torch.model.rotations import matrix_to_quat_xyzw_np
 
     qt = torch.as_tensor(q, dtype=torch.float64)
     p = model.link_positions(qt, [model.shoulder_link, model.elbow_link, model.ee_link]).numpy()
@@ -201,7 +201,7 @@ def test_commands_track_the_stream(run, rx200):
     """The commanded robot's EE follows the target FK (position and orientation)."""
     import torch
 
-    from ocra_torch.rotations import matrix_to_quat_xyzw_np
+    from ocra_torch.model.rotations import matrix_to_quat_xyzw_np
 
     sent = {round(s[1], 6): s for s in run["sent"]}
     n_total = max(s[2] for s in run["sent"]) + 1

@@ -1,4 +1,4 @@
-"""Tests for ocra_torch.normalize (scaling the human arm to the robot, reach check; SPEC section 2)."""
+"""Tests for ocra_torch.targets.normalize (scaling the human arm to the robot, reach check; SPEC section 2)."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from ocra_torch.human import HumanFrames
-from ocra_torch.normalize import NormalizeConfig, normalize_to_robot, within_reach
-from ocra_torch.robot import ArmProportions
+from ocra_torch.targets.human import HumanFrames
+from ocra_torch.targets.normalize import NormalizeConfig, normalize_to_robot, within_reach
+from ocra_torch.model.robot import ArmProportions
 from ocra_torch.robots import load_robot
 
 F64 = torch.float64

@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ocra_torch.motion import demo_arm_motion
+from ocra_torch.targets.motion import demo_arm_motion
 from ocra_torch.offline import table
 from ocra_torch.offline.inputs import InputConfig, input_kind, load_clip
 

@@ -18,9 +18,9 @@ pytest.importorskip("rerun")
 DRIVER = textwrap.dedent(
     """\
     import resource, sys
-    from ocra_torch.motion import demo_arm_motion
+    from ocra_torch.targets.motion import demo_arm_motion
     from ocra_torch.offline import table
-    from ocra_torch.cli import main
+    from ocra_torch.app.cli import main
     n, out, cfg = int(sys.argv[1]), sys.argv[2], sys.argv[3]
     m = demo_arm_motion(fps=30.0, duration_s=n / 30.0)
     table.write_npz(table.KeypointTable(m.t_s, m.p_shoulder_m, m.p_elbow_m, m.p_hand_m, m.quat_hand_xyzw), out + "/clip.npz")

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from ocra_torch.human import HumanFrames
-from ocra_torch.loss import LossConfig
-from ocra_torch.normalize import NormalizeConfig
-from ocra_torch.objective import fk_targets
+from ocra_torch.targets.human import HumanFrames
+from ocra_torch.loss.terms import LossConfig
+from ocra_torch.targets.normalize import NormalizeConfig
+from ocra_torch.loss.objective import fk_targets
 from ocra_torch.offline.retarget import RetargetConfig, retarget_clip
 from ocra_torch.offline.sequence import SequenceConfig, velocity_violations
 from ocra_torch.solvers.lbfgs import LbfgsConfig

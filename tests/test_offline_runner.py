@@ -11,12 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ocra_torch.cli import main
-from ocra_torch.motion import demo_arm_motion
+from ocra_torch.app.cli import main
+from ocra_torch.targets.motion import demo_arm_motion
 from ocra_torch.offline import table
 from ocra_torch.offline.outputs import OutputConfig
 from ocra_torch.offline.runner import OfflineConfig, expand_inputs, load_offline_config, run_batch
-from ocra_torch.trajectory import read_npz
+from ocra_torch.io.trajectory import read_npz
 
 QUICK = textwrap.dedent(
     """\

@@ -5,8 +5,8 @@ import pytest
 import torch
 
 from ocra_torch import native
-from ocra_torch.loss import LossConfig
-from ocra_torch.objective import fk_targets, ocra_loss
+from ocra_torch.loss.terms import LossConfig
+from ocra_torch.loss.objective import fk_targets, ocra_loss
 from ocra_torch.offline.sequence import (
     SequenceConfig,
     enforce_velocity,

@@ -57,13 +57,13 @@ pytest.importorskip("pyroki", reason=_PARITY)
 from conftest import SHARED_ROBOT_NAMES  # noqa: E402
 
 from ocra_torch.bench import smooth_stream  # noqa: E402
-from ocra_torch.human import HumanFrames  # noqa: E402
-from ocra_torch.loss import LossConfig  # noqa: E402
-from ocra_torch.objective import fk_targets, ocra_loss  # noqa: E402
+from ocra_torch.targets.human import HumanFrames  # noqa: E402
+from ocra_torch.loss.terms import LossConfig  # noqa: E402
+from ocra_torch.loss.objective import fk_targets, ocra_loss  # noqa: E402
 from ocra_torch.parity.reference import ReferenceOCRA, ReferenceSettings  # noqa: E402
-from ocra_torch.robot import RobotModel  # noqa: E402
+from ocra_torch.model.robot import RobotModel  # noqa: E402
 from ocra_torch.robots import RobotConfig, load_robot  # noqa: E402
-from ocra_torch.rotations import matrix_to_quat_wxyz, quat_mul_wxyz, quat_wxyz_to_xyzw, quat_xyzw_to_wxyz  # noqa: E402
+from ocra_torch.model.rotations import matrix_to_quat_wxyz, quat_mul_wxyz, quat_wxyz_to_xyzw, quat_xyzw_to_wxyz  # noqa: E402
 from ocra_torch.solvers.slsqp import SlsqpConfig, SlsqpSolver  # noqa: E402
 
 F64 = torch.float64

@@ -26,11 +26,11 @@ import torch
 for _mod in ("jax", "pyroki", "yourdfpy"):
     pytest.importorskip(_mod, reason="parity tests need the 'parity' extra: pip install -e '.[parity]'")
 
-from ocra_torch.normalize import normalize_to_robot  # noqa: E402
+from ocra_torch.targets.normalize import normalize_to_robot  # noqa: E402
 from ocra_torch.offline.bvh import arm_frames, read_bvh  # noqa: E402
 from ocra_torch.parity.compare import reference_for  # noqa: E402
 from ocra_torch.parity.inputs import reference_args  # noqa: E402
-from ocra_torch.robot import RobotModel  # noqa: E402
+from ocra_torch.model.robot import RobotModel  # noqa: E402
 from ocra_torch.robots import load_robot  # noqa: E402
 from ocra_torch.solvers.slsqp import SlsqpSolver  # noqa: E402
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from ocra_torch.cli import main
+from ocra_torch.app.cli import main
 from ocra_torch.bench.quality import (
     MethodRun,
     QualityConfig,

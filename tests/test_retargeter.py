@@ -6,8 +6,8 @@ import torch
 
 from ocra_torch import native
 from ocra_torch.bench import smooth_stream
-from ocra_torch.human import HumanFrames
-from ocra_torch.objective import fk_targets
+from ocra_torch.targets.human import HumanFrames
+from ocra_torch.loss.objective import fk_targets
 from ocra_torch.retargeter import Retargeter, RetargeterConfig
 from ocra_torch.robots import load_robot
 from ocra_torch.solvers.lbfgs_warm import WarmResult
@@ -196,7 +196,7 @@ def test_predicted_warm_start_moves_on_at_the_last_velocity(rx200, stream, warm_
 
 def test_result_loss_terms_match_the_tensor_loss(rx200, stream):
     """The terms a result reports (native kernels where built) are the tensor loss at its command."""
-    from ocra_torch.objective import ocra_loss
+    from ocra_torch.loss.objective import ocra_loss
 
     model, cfg = rx200
     _, targets = stream

@@ -1,4 +1,4 @@
-"""Tests for ocra_torch.robot / ocra_torch.urdf / ocra_torch.robots: the URDF arm model.
+"""Tests for ocra_torch.model.robot / ocra_torch.model.urdf / ocra_torch.robots: the URDF arm model.
 
 The truth for every pose is tests/reference_fk.py, an independent numpy FK that shares
 no code with the library (no pytorch-kinematics, no URDF library).
@@ -15,9 +15,9 @@ import torch
 
 from conftest import SHARED_ROBOT_NAMES
 from reference_fk import ReferenceFK
-from ocra_torch.robot import RobotModel
+from ocra_torch.model.robot import RobotModel
 from ocra_torch.robots import RobotConfig, builtin_robots, load_config, load_robot
-from ocra_torch.urdf import arm_path
+from ocra_torch.model.urdf import arm_path
 
 BUILTIN_NAMES = ("rx200", "panda", "ur5", "so101")
 RX200_ARM_JOINTS = ("waist", "shoulder", "elbow", "wrist_angle", "wrist_rotate")

@@ -1,4 +1,4 @@
-"""Tests for ocra_torch.rotations.
+"""Tests for ocra_torch.model.rotations.
 
 Truth: quaternions built from axis-angle by hand, Rodrigues matrices from
 tests/reference_fk.py, and scipy's Rotation for the numpy front ends.
@@ -14,7 +14,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from reference_fk import axis_angle_to_matrix, rot_x, rot_y, rot_z
-from ocra_torch.rotations import (
+from ocra_torch.model.rotations import (
     matrix_to_quat_wxyz,
     matrix_to_quat_xyzw_np,
     quat_conj_wxyz,

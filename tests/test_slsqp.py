@@ -9,9 +9,9 @@ import torch
 from scipy.optimize import Bounds, minimize
 
 from ocra_torch import native
-from ocra_torch.human import HumanFrames
-from ocra_torch.loss import LossConfig
-from ocra_torch.objective import ee_error_m, fk_targets, ocra_loss
+from ocra_torch.targets.human import HumanFrames
+from ocra_torch.loss.terms import LossConfig
+from ocra_torch.loss.objective import ee_error_m, fk_targets, ocra_loss
 from ocra_torch.robots import load_robot
 from ocra_torch.solvers.slsqp import SlsqpConfig, SlsqpSolver
 

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from ocra_torch.rotations import quat_xyzw_to_matrix_np
+from ocra_torch.model.rotations import quat_xyzw_to_matrix_np
 from ocra_torch.tracking.axes import R_ROBOT_MP, forearm_frame, hand_frame, mp_to_robot, rotation_to_quat_xyzw
 from ocra_torch.tracking.calibration import CALIBRATION, TRACKING, CalibrationConfig, TPoseCalibrator, is_t_pose
 from ocra_torch.tracking.depth import CameraIntrinsics, DepthConfig, back_project, depth_correct_arm, sample_depth_m

@@ -16,7 +16,7 @@ VIDEO = Path(__file__).resolve().parents[2] / "shared" / "media" / "mps_gesture_
 def test_ocra_live_synthetic_recording(tmp_path, capsys):
     import torch
 
-    from ocra_torch.cli import main
+    from ocra_torch.app.cli import main
     from ocra_torch.robots import load_robot
     from ocra_torch.viz.recording import read_rrd
 
@@ -44,7 +44,7 @@ def test_ocra_live_on_the_real_video(tmp_path):
     pytest.importorskip("mediapipe", reason="MediaPipe comes with the camera extra: pip install -e '.[camera]'")
     if not VIDEO.is_file():
         pytest.skip(f"shared media not found at {VIDEO}")
-    from ocra_torch.live import LiveConfig, run_live
+    from ocra_torch.app.live import LiveConfig, run_live
     from ocra_torch.robots import load_robot
     from ocra_torch.viz.recording import read_rrd
 
@@ -62,7 +62,7 @@ def test_ocra_live_on_the_real_video(tmp_path):
 
 
 def test_live_config_unknown_source_is_a_clear_error():
-    from ocra_torch.live import LiveConfig, arm_stream
+    from ocra_torch.app.live import LiveConfig, arm_stream
 
     with pytest.raises(ValueError, match="unknown frame source"):
         next(arm_stream(LiveConfig(source="no/such/thing")))

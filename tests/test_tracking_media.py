@@ -45,7 +45,7 @@ def assert_plausible(arm, robot_arm=None):
 
 
 def test_images_give_a_plausible_arm(media):
-    from ocra_torch.normalize import normalize_to_robot
+    from ocra_torch.targets.normalize import normalize_to_robot
     from ocra_torch.robots import load_robot
     from ocra_torch.tracking import ArmTracker, EstimatorConfig, TrackerConfig
     from ocra_torch.tracking.estimator import MediaPipeEstimator

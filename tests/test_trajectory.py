@@ -5,7 +5,7 @@ import csv
 import numpy as np
 import pytest
 
-from ocra_torch.trajectory import TERM_COLUMNS, Trajectory, read_npz, write_csv, write_npz
+from ocra_torch.io.trajectory import TERM_COLUMNS, Trajectory, read_npz, write_csv, write_npz
 
 
 def _traj(T=5):

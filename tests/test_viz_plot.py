@@ -12,7 +12,7 @@ pytest.importorskip("matplotlib")
 from matplotlib.image import imread  # noqa: E402
 from matplotlib.transforms import blended_transform_factory  # noqa: E402
 
-from ocra_torch.trajectory import TERM_COLUMNS, Trajectory  # noqa: E402
+from ocra_torch.io.trajectory import TERM_COLUMNS, Trajectory  # noqa: E402
 from ocra_torch.viz.plot import PlotConfig, invalid_runs, render_figure, write_plot  # noqa: E402
 
 INVALID = slice(40, 55)

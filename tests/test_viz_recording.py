@@ -13,9 +13,9 @@ import torch
 
 pytest.importorskip("rerun")
 
-from ocra_torch.human import HumanFrames  # noqa: E402
+from ocra_torch.targets.human import HumanFrames  # noqa: E402
 from ocra_torch.robots import load_robot  # noqa: E402
-from ocra_torch.urdf import ACTUATED_TYPES, parse_urdf  # noqa: E402
+from ocra_torch.model.urdf import ACTUATED_TYPES, parse_urdf  # noqa: E402
 from ocra_torch.viz import LiveLogger, VizConfig, read_rrd, write_rrd  # noqa: E402
 from ocra_torch.viz import frames as vf  # noqa: E402
 from ocra_torch.viz import layout  # noqa: E402

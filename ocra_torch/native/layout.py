@@ -14,9 +14,9 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from ..human import PACKED_SIZE, PACKED_SLICES
+from ..targets.human import PACKED_SIZE, PACKED_SLICES
 
-# The target layout is HumanFrames.packed()'s (ocra_torch.human): TGT_SHOULDER, TGT_ELBOW,
+# The target layout is HumanFrames.packed()'s (ocra_torch.targets.human): TGT_SHOULDER, TGT_ELBOW,
 # TGT_HAND, TGT_QUAT; TARGET_SLICES["p_hand_m"] == slice(6, 9)
 TARGET_SIZE = PACKED_SIZE
 TARGET_SLICES: dict[str, slice] = dict(sorted(PACKED_SLICES.items(), key=lambda item: item[1].start))

@@ -13,9 +13,9 @@ import weakref
 import numpy as np
 import torch
 
-from ..kinematics import FIXED
-from ..loss import LossConfig
-from ..robot import RobotModel
+from ..model.kinematics import FIXED
+from ..loss.terms import LossConfig
+from ..model.robot import RobotModel
 from .chunks import run_chunks
 from .layout import LBFGS_INTS, ROBOT_FLOAT_HEADER, ROBOT_INT_HEADER, TARGET_SIZE, TERM_FIELDS, lbfgs_params, pack, target_vector
 from .loader import dptr, iptr, require

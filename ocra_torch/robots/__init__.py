@@ -17,8 +17,8 @@ from typing import Mapping
 import torch
 
 from ..config import from_dict, load_yaml
-from ..loss import LossConfig
-from ..robot import RobotModel
+from ..loss.terms import LossConfig
+from ..model.robot import RobotModel
 
 BUILTIN_DIR = Path(__file__).resolve().parent
 ERD_SCHEME = "example-robot-data://"

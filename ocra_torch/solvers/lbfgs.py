@@ -29,10 +29,10 @@ import numpy as np
 import torch
 
 from .. import native
-from ..human import HumanFrames
-from ..loss import LossConfig, LossTerms
-from ..objective import flat_targets, ocra_loss
-from ..robot import RobotModel
+from ..targets.human import HumanFrames
+from ..loss.terms import LossConfig, LossTerms
+from ..loss.objective import flat_targets, ocra_loss
+from ..model.robot import RobotModel
 from .lbfgs_step import LbfgsStep
 from .reparam import START_MARGIN, Reparam, ocra_evaluate
 

@@ -18,9 +18,9 @@ import numpy as np
 import torch
 
 from .. import native
-from ..human import HumanFrames
-from ..loss import LossConfig
-from ..robot import RobotModel
+from ..targets.human import HumanFrames
+from ..loss.terms import LossConfig
+from ..model.robot import RobotModel
 from .lbfgs import LbfgsConfig, lbfgs_multistart, resolve_backend
 from .reparam import START_MARGIN, Reparam
 

@@ -16,9 +16,9 @@ from typing import Callable
 import numpy as np
 import torch
 
-from ..loss import LossConfig
-from ..objective import loss_and_grad
-from ..robot import RobotModel
+from ..loss.terms import LossConfig
+from ..loss.objective import loss_and_grad
+from ..model.robot import RobotModel
 
 # Starts on a joint limit are moved this fraction of the half range inside it (Reparam.z).
 # Measured with the warm L-BFGS (30 iterations) on a 300-frame stream that holds joints on

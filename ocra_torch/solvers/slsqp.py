@@ -9,7 +9,7 @@ accepted when SLSQP succeeded or stopped on its iteration limit. This module mak
 The loss and gradient come from the native kernel's one-configuration evaluator
 (``ocra_torch.native``: FK + loss + gradient in C, a few us a call) or, where it cannot be
 built (or with ``evaluator="torch"``), from the torch definition
-``ocra_torch.objective.loss_and_grad`` (autograd).
+``ocra_torch.loss.objective.loss_and_grad`` (autograd).
 """
 
 from __future__ import annotations
@@ -22,11 +22,11 @@ import torch
 from scipy.optimize import Bounds, minimize
 
 from .. import native
-from ..human import HumanFrames
-from ..loss import LossConfig, LossTerms
-from ..objective import loss_and_grad as torch_loss_and_grad
-from ..objective import ocra_loss
-from ..robot import RobotModel
+from ..targets.human import HumanFrames
+from ..loss.terms import LossConfig, LossTerms
+from ..loss.objective import loss_and_grad as torch_loss_and_grad
+from ..loss.objective import ocra_loss
+from ..model.robot import RobotModel
 
 ITERATION_LIMIT = 9  # scipy SLSQP exit mode
 REFERENCE_FTOL = 1e-4

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..rotations import matrix_to_quat_xyzw_np
+from ..model.rotations import matrix_to_quat_xyzw_np
 
 # p_robot = R_ROBOT_MP @ p_mp; a proper rotation (det +1), no mirroring.
 R_ROBOT_MP = np.array([[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
@@ -34,7 +34,7 @@ def hand_frame(p_wrist: np.ndarray, p_index_mcp: np.ndarray, p_pinky_mcp: np.nda
 
     Right hand (SPEC): ``x = unit(index_mcp - wrist)``, ``z = unit((pinky_mcp - wrist) x (index_mcp - wrist))``,
     ``y = z x x``: x along the hand, y from the pinky to the index side, z out of the back of
-    the hand. The left hand is its mirror image (the product's convention, ``ocra_torch.motion``):
+    the hand. The left hand is its mirror image (the product's convention, ``ocra_torch.targets.motion``):
     the cross product is taken the other way, so z still leaves the back of the hand and y
     points from the index to the pinky side. NaN where the three points are collinear.
     """

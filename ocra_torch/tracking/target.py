@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from ..human import HumanFrames
-from ..normalize import MODES, NormalizeConfig, normalize_to_robot
-from ..robot import ArmProportions
+from ..targets.human import HumanFrames
+from ..targets.normalize import MODES, NormalizeConfig, normalize_to_robot
+from ..model.robot import ArmProportions
 
 TARGET_MODES = (*MODES, "none")  # 'none': the arm is already in the robot frame and lengths
 

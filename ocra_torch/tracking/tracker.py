@@ -12,7 +12,7 @@ the offline ``track_video`` use, so live and offline share every step):
 4. the hand matched to this arm by position; hand frame -> quaternion (x, y, z, w), sign
    continuous over frames; without a hand, the forearm frame (``axes.forearm_frame``);
 5. pinch -> gripper open/closed (hysteresis + majority vote).
-Normalisation to the robot's proportions is ``ocra_torch.normalize.normalize_to_robot``
+Normalisation to the robot's proportions is ``ocra_torch.targets.normalize.normalize_to_robot``
 on the result (the ROS tracker node and ``ocra live`` apply it).
 """
 
@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..human import HumanFrames
+from ..targets.human import HumanFrames
 from .axes import forearm_frame, hand_frame, mp_to_robot, rotation_to_quat_xyzw
 from .calibration import TRACKING, CalibrationConfig, TPoseCalibrator
 from .depth import CameraIntrinsics, DepthConfig, depth_correct_arm

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..human import HumanFrames
+from ..targets.human import HumanFrames
 from .sources import VideoFileSource
 from .tracker import ArmTracker, TrackerConfig
 

@@ -19,9 +19,9 @@ from typing import Mapping
 import numpy as np
 import torch
 
-from ..human import HumanFrames
-from ..robot import RobotModel
-from ..urdf import ACTUATED_TYPES, PathJoint
+from ..targets.human import HumanFrames
+from ..model.robot import RobotModel
+from ..model.urdf import ACTUATED_TYPES, PathJoint
 from . import layout
 
 

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_write
-from ..trajectory import Trajectory
+from ..io.atomic import atomic_write
+from ..io.trajectory import Trajectory
 
 TERM_STYLES = (  # (column, label); the EE error has its own axis in mm
     ("loss", "loss (total)"),

@@ -29,9 +29,9 @@ from typing import Iterator, Mapping, Sequence
 
 import numpy as np
 
-from ..atomic import atomic_path, commit_file
-from ..human import HumanFrames
-from ..robot import RobotModel
+from ..io.atomic import atomic_path, commit_file
+from ..targets.human import HumanFrames
+from ..model.robot import RobotModel
 from . import frames as F
 from . import layout
 from ._rerun import rr, rrb

@@ -23,8 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..robot import RobotModel
-from ..urdf import origin_matrix, parse_urdf
+from ..model.robot import RobotModel
+from ..model.urdf import origin_matrix, parse_urdf
 from . import layout
 from ._rerun import rr
 

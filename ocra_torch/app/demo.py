@@ -16,13 +16,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .human import HumanFrames
-from .loss import LossConfig
-from .motion import ArmMotion, demo_arm_motion
-from .normalize import NormalizeConfig, normalize_to_robot
-from .retargeter import Retargeter, RetargeterConfig
-from .robot import RobotModel
-from .trajectory import Trajectory, write_csv, write_npz
+from ..targets.human import HumanFrames
+from ..loss.terms import LossConfig
+from ..targets.motion import ArmMotion, demo_arm_motion
+from ..targets.normalize import NormalizeConfig, normalize_to_robot
+from ..retargeter import Retargeter, RetargeterConfig
+from ..model.robot import RobotModel
+from ..io.trajectory import Trajectory, write_csv, write_npz
 
 
 @dataclass(frozen=True)
@@ -94,8 +94,8 @@ def run_demo(
     notes = []
     if visuals:
         try:
-            from .viz.plot import write_plot
-            from .viz.recording import write_rrd
+            from ..viz.plot import write_plot
+            from ..viz.recording import write_rrd
         except ImportError as exc:  # the viz extra is not installed
             notes.append(f"no .rrd / .png: {exc}")
         else:

@@ -1,7 +1,7 @@
 """The retargeting objective: a robot, a loss configuration and targets -> loss of joint vectors.
 
-The one torch definition of the maths: ``model.fk`` (``ocra_torch.kinematics``) composed with
-``ocra_terms`` (``ocra_torch.loss``), differentiated by autograd. Every other evaluation (the
+The one torch definition of the maths: ``model.fk`` (``ocra_torch.model.kinematics``) composed with
+``ocra_terms`` (``ocra_torch.loss.terms``), differentiated by autograd. Every other evaluation (the
 native C kernel in ``ocra_torch.native``) is tested against it; it is also the GPU path and
 the fallback where the native kernel is not built.
 """
@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import torch
 
-from .human import HumanFrames
-from .loss import LossConfig, LossTerms, ocra_terms
-from .robot import RobotModel
-from .rotations import matrix_to_quat_wxyz, quat_wxyz_to_xyzw
+from ..targets.human import HumanFrames
+from .terms import LossConfig, LossTerms, ocra_terms
+from ..model.robot import RobotModel
+from ..model.rotations import matrix_to_quat_wxyz, quat_wxyz_to_xyzw
 
 
 def ocra_loss(model: RobotModel, q: torch.Tensor, target: HumanFrames, cfg: LossConfig) -> LossTerms:

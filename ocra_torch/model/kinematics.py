@@ -1,6 +1,6 @@
 """Forward kinematics of a serial chain as a batched chain product: the one torch FK.
 
-The chain is the list of frames a :class:`~ocra_torch.robot.RobotModel` keeps on the root -> EE
+The chain is the list of frames a :class:`~ocra_torch.model.robot.RobotModel` keeps on the root -> EE
 path: frame 0 is the root, frame k has the fixed transform ``F_k = (R_F, p_F)`` from frame k-1
 to its joint and, for a moving joint, a motion about / along the unit axis ``a_k``:
 
@@ -17,11 +17,11 @@ so each joint costs one product with a constant 3x3 matrix and a mix of two colu
 ``cos theta, sin theta``; the world axis of joint k is the third column of ``Rt_k`` and the
 link rotation is ``R_k = Rt_k C_k^T``.
 
-The gradient is autograd's, through these plain tensor operations (``ocra_torch.objective``);
+The gradient is autograd's, through these plain tensor operations (``ocra_torch.loss.objective``);
 the native C kernel (``ocra_torch.native``) evaluates the same chain product with its own
 hand-written gradient and is tested against autograd here.
 
-**Why not pytorch-kinematics' FK.** pytorch-kinematics parses the URDF (``ocra_torch.urdf``),
+**Why not pytorch-kinematics' FK.** pytorch-kinematics parses the URDF (``ocra_torch.model.urdf``),
 but its FK keeps joint origins in float32 (1e-7 m off in float64, where parity needs 1e-10)
 and, measured with ``python bench/pk_fk.py`` (float64, one thread, 2-core x86 VM), is slower
 at the batch sizes that matter: FK + autograd gradient of every path link 2.6x (rx200) and

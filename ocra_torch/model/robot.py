@@ -1,7 +1,7 @@
 """A serial robot arm built from a URDF: optimisation joints, limits, chain points, batched FK.
 
-Forward kinematics is the batched chain product of ``ocra_torch.kinematics``, built from the
-exact float64 URDF values (``ocra_torch.urdf``), so float64 FK agrees with an exact
+Forward kinematics is the batched chain product of ``ocra_torch.model.kinematics``, built from the
+exact float64 URDF values (``ocra_torch.model.urdf``), so float64 FK agrees with an exact
 computation to ~1e-15 m, and float32 is the same chain in float32 arithmetic.
 Fixed joints whose links are not needed are folded into the next frame, so the FK
 walks only the frames that matter.
@@ -270,7 +270,7 @@ class RobotModel:
     # ------------------------------------------------------------------ kinematics
     @property
     def chain(self) -> TorchChain:
-        """The batched chain (``ocra_torch.kinematics``) in this model's dtype and device."""
+        """The batched chain (``ocra_torch.model.kinematics``) in this model's dtype and device."""
         return self._kin
 
     @property

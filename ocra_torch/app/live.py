@@ -18,12 +18,12 @@ from typing import Iterator
 
 import numpy as np
 
-from .human import HumanFrames
-from .loss import LossConfig
-from .motion import demo_arm_motion
-from .retargeter import Retargeter, RetargeterConfig
-from .robot import RobotModel
-from .tracking.target import TargetMaker
+from ..targets.human import HumanFrames
+from ..loss.terms import LossConfig
+from ..targets.motion import demo_arm_motion
+from ..retargeter import Retargeter, RetargeterConfig
+from ..model.robot import RobotModel
+from ..tracking.target import TargetMaker
 
 CAMERA_SOURCES = ("webcam", "oakd")
 
@@ -69,8 +69,8 @@ def _synthetic(cfg: LiveConfig) -> Iterator[tuple[float, HumanFrames | None, boo
 
 
 def _tracked(cfg: LiveConfig) -> Iterator[tuple[float, HumanFrames | None, bool]]:
-    from .tracking import ArmTracker, EstimatorConfig, TrackerConfig, open_source
-    from .tracking.sources import ImageFilesSource
+    from ..tracking import ArmTracker, EstimatorConfig, TrackerConfig, open_source
+    from ..tracking.sources import ImageFilesSource
 
     source = open_source(cfg.source, realtime=cfg.realtime)
     camera = cfg.source.startswith(CAMERA_SOURCES)
@@ -93,7 +93,7 @@ def _tracked(cfg: LiveConfig) -> Iterator[tuple[float, HumanFrames | None, bool]
 def _show(frame, out, tracker, side: str) -> bool:
     import cv2
 
-    from .tracking.draw import draw_tracking
+    from ..tracking.draw import draw_tracking
 
     cv2.imshow("ocra live", draw_tracking(frame.bgr, out, side))
     key = cv2.waitKey(1) & 0xFF
@@ -117,7 +117,7 @@ def run_live(
     """Run until the source ends, ``max_frames`` or Ctrl-C. ``logger``: a LiveLogger to use
     instead of one made from ``cfg.viewer`` (it is closed at the end either way)."""
     if logger is None:
-        from .viz.recording import LiveLogger
+        from ..viz.recording import LiveLogger
 
         logger = LiveLogger(model, cfg.viewer, cfg.rrd_path, instances=("commanded",))
     targets = TargetMaker(model.proportions(), cfg.normalize)

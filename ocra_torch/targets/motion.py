@@ -33,7 +33,7 @@ from numbers import Real
 
 import numpy as np
 
-from .rotations import matrix_to_quat_xyzw_np, quat_xyzw_to_matrix_np
+from ..model.rotations import matrix_to_quat_xyzw_np, quat_xyzw_to_matrix_np
 
 __all__ = [
     "ArmMotion",

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import torch
 
 from .human import HumanFrames
-from .robot import ArmProportions
+from ..model.robot import ArmProportions
 
 MODES = ("direction", "uniform", "metric")
 

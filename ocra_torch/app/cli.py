@@ -10,7 +10,7 @@ import torch
 
 
 def _add_warm_solver_arg(p: argparse.ArgumentParser) -> None:
-    from .retargeter import WARM_SOLVERS
+    from ..retargeter import WARM_SOLVERS
 
     p.add_argument("--warm-solver", choices=WARM_SOLVERS, default="lbfgs",
                    help="warm-start solver: lbfgs (warm L-BFGS, the default) or slsqp (the reference's)")
@@ -24,14 +24,14 @@ def _add_robot_args(p: argparse.ArgumentParser) -> None:
 
 
 def _load(args: argparse.Namespace, dtype=torch.float64):
-    from .robots import load_robot
+    from ..robots import load_robot
 
     return load_robot(args.robot, urdf=args.urdf, ee_link=args.ee, chain=args.chain, dtype=dtype, device=args.device)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from .demo import format_summary, run_demo
-    from .retargeter import RetargeterConfig
+    from ..retargeter import RetargeterConfig
 
     model, cfg = _load(args)
     loss = replace(cfg.loss, kind=args.loss)
@@ -41,7 +41,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_robots(args: argparse.Namespace) -> int:
-    from .robots import builtin_robots, load_config
+    from ..robots import builtin_robots, load_config
 
     print(f"{'name':8s} {'dof':>3s}  {'end effector':24s} joints / description")
     for name in builtin_robots():
@@ -58,14 +58,14 @@ def cmd_robots(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from .bench.cli import cmd_bench as run  # the bench package only when asked for
+    from ..bench.cli import cmd_bench as run  # the bench package only when asked for
 
     return run(args)
 
 
 def cmd_parity(args: argparse.Namespace) -> int:
     try:
-        from .parity.compare import run_parity
+        from ..parity.compare import run_parity
     except ImportError as exc:
         print(f"ocra parity: {exc}", file=sys.stderr)
         return 2
@@ -76,7 +76,7 @@ def cmd_parity(args: argparse.Namespace) -> int:
 
 
 def cmd_retarget(args: argparse.Namespace) -> int:
-    from .offline.runner import load_offline_config, run_batch
+    from ..offline.runner import load_offline_config, run_batch
 
     cfg = load_offline_config(
         args.config, robot=args.robot, urdf=args.urdf, ee_link=args.ee, device=args.device, jobs=args.jobs,
@@ -110,7 +110,7 @@ def cmd_retarget(args: argparse.Namespace) -> int:
 
 def cmd_live(args: argparse.Namespace) -> int:
     from .live import LiveConfig, run_live
-    from .retargeter import RetargeterConfig
+    from ..retargeter import RetargeterConfig
 
     torch.set_num_threads(args.threads)
     args.device = "cpu"

@@ -22,7 +22,7 @@ from typing import NamedTuple
 
 import torch
 
-from .rotations import matrix_to_quat_wxyz, quat_conj_wxyz, quat_mul_wxyz, quat_xyzw_to_wxyz, safe_norm, safe_sqrt
+from ..model.rotations import matrix_to_quat_wxyz, quat_conj_wxyz, quat_mul_wxyz, quat_xyzw_to_wxyz, safe_norm, safe_sqrt
 
 LOSS_KINDS = ("exact", "reference")
 

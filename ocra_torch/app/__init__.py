@@ -1,0 +1,1 @@
+"""The ``ocra`` command and its built-in jobs (``ocra demo``, ``ocra live``)."""

@@ -1,0 +1,1 @@
+"""Files the product writes: atomic output and the joint trajectory format."""

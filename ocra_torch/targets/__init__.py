@@ -1,0 +1,1 @@
+"""The human arm as the solver sees it: frames, their checks, normalisation, the demo motion."""
