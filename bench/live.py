@@ -100,15 +100,9 @@ def bench_live(model: RobotModel, loss: LossConfig, frames: int, repeats: int, r
         return r.q_rad, r.loss, r.iterations, r.accepted
 
     runners.append(_Runner("warm_lbfgs_exact_loss", warm_lbfgs_solve, q0))
-    ms_cfg = LbfgsConfig(num_starts=16, max_iter=live_ms_iters, restart_every=0, check_every=5, backend=backend)
-    frames_t = [tg[k].unsqueeze(0) for k in range(frames)]
-
-    def ms_solve(k, q, warm):
-        r = lbfgs_multistart(m64, frames_t[k], exact, replace(ms_cfg, seed=k), warm=torch.from_numpy(q)[None])
-        return r.q_rad[0].numpy(), float(r.terms.total[0]), r.iterations, True
-
-    runners.append(_Runner("multistart_k16", ms_solve, q0))
-    ms_solve(0, q0, False)  # warm-up (builds the native library on first use)
+    # the live frame straight after the warm solve and before the batched multi-start, whose
+    # C worker threads spin for about a millisecond after each call (a live node runs no
+    # batched solve between frames)
     retargeter = Retargeter(m64, exact)
     retargeter.warm_up()
 
@@ -119,6 +113,15 @@ def bench_live(model: RobotModel, loss: LossConfig, frames: int, repeats: int, r
         return (r.q_rad if r.ok else q), r.loss, 0, r.ok
 
     runners.append(_Runner("retargeter_end_to_end", retarget_solve, q0))
+    ms_cfg = LbfgsConfig(num_starts=16, max_iter=live_ms_iters, restart_every=0, check_every=5, backend=backend)
+    frames_t = [tg[k].unsqueeze(0) for k in range(frames)]
+
+    def ms_solve(k, q, warm):
+        r = lbfgs_multistart(m64, frames_t[k], exact, replace(ms_cfg, seed=k), warm=torch.from_numpy(q)[None])
+        return r.q_rad[0].numpy(), float(r.terms.total[0]), r.iterations, True
+
+    runners.append(_Runner("multistart_k16", ms_solve, q0))
+    ms_solve(0, q0, False)  # warm-up (first-call costs)
 
     times = {r.name: [] for r in runners}
     last = {r.name: [None] * frames for r in runners}
