@@ -116,3 +116,22 @@ def test_a_single_quick_section_runs_and_prints_only_itself():
     assert set(r) == {"loss", "cold_slsqp"} and 0.0 <= r["cold_slsqp"]["accepted"] <= 1.0
     text = "\n".join(lines)
     assert "cold-start single SLSQP on 3 random targets" in text and "warm-started stream" not in text
+
+
+def test_pk_fk_script_times_both_fks(capsys):
+    """bench/pk_fk.py (the measured reason for our own torch FK) runs and prints a row per size."""
+    pytest.importorskip("pytorch_kinematics")
+    from ocra_torch.bench.pk_fk import compare
+
+    rows = compare("rx200", [1, 4], repeats=1)
+    assert [r["batch"] for r in rows] == [1, 4]
+    for r in rows:
+        assert all(r[k] > 0 and math.isfinite(r[k]) for k in ("ours_fk_us", "pk_fk_us", "ours_fk_grad_us", "pk_fk_grad_us"))
+
+
+def test_live_frame_script_tracks_the_stream():
+    """bench/live_frame.py times Retargeter.solve along the reachable stream; every frame gives a command."""
+    from ocra_torch.bench.live_frame import frame_latency
+
+    r = frame_latency("rx200", 12)
+    assert 0 < r["median_ms"] <= r["p99_ms"] <= r["max_ms"]

@@ -19,14 +19,15 @@ link rotation is ``R_k = Rt_k C_k^T``.
 
 The gradient is autograd's, through these plain tensor operations (``ocra_torch.loss.objective``);
 the native C kernel (``ocra_torch.native``) evaluates the same chain product with its own
-hand-written gradient and is tested against autograd here.
+hand-written gradient and is tested against autograd (tests/test_kinematics_native.py).
 
 **Why not pytorch-kinematics' FK.** pytorch-kinematics parses the URDF (``ocra_torch.model.urdf``),
 but its FK keeps joint origins in float32 (1e-7 m off in float64, where parity needs 1e-10)
-and, measured with ``python bench/pk_fk.py`` (float64, one thread, 2-core x86 VM), is slower
-at the batch sizes that matter: FK + autograd gradient of every path link 2.6x (rx200) and
-4x (panda) slower at B=1024, 13x / 10x at B=8192; 0.9x / 0.7x at B=1 (the live path runs the
-native kernel there). ``tests/test_kinematics_pk.py`` checks this chain against it.
+and, measured with ``python bench/pk_fk.py`` (float64, one thread, 2-core x86 VM, 2026-12-17),
+is slower at the batch sizes that matter: FK + autograd gradient of the path links 3.6x (rx200)
+and 2.5x (panda) slower at B=1024, 4.2x / 3.6x at B=8192 (FK alone 7-12x at B=8192); at B=1
+it is 1.2x / 2x faster with the gradient, but the live path runs the native kernel there.
+``tests/test_kinematics_pk.py`` checks this chain against it.
 """
 
 from __future__ import annotations
