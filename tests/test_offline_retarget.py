@@ -114,6 +114,10 @@ def test_bad_clip_shapes_and_times(rx200):
 def test_multistart_sweeps_carry_solutions_along_the_clip(rx200):
     """A weak multi-start (2 starts, 10 iterations) leaves frames short of the match; sweeps
     re-solve each frame from its neighbour's solution and never make a frame worse."""
+    from ocra_torch import native
+
+    if not native.available():
+        pytest.skip(f"the sweeps run in the native kernel only: {native.error()}")
     t, _, tgt = reachable_stream(rx200, T=60)
     weak = RetargetConfig(mode="multistart", multistart=LbfgsConfig(num_starts=2, max_iter=10, restart_every=0), normalize=METRIC,
                           chunk_frames=30)
