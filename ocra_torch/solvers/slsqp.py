@@ -22,7 +22,7 @@ import torch
 from scipy.optimize import Bounds, minimize
 
 from .. import native
-from ..targets.human import HumanFrames
+from ..targets.human import PACKED_SIZE, PACKED_SLICES, HumanFrames
 from ..loss.terms import LossConfig, LossTerms
 from ..loss.objective import loss_and_grad as torch_loss_and_grad
 from ..loss.objective import ocra_loss
@@ -88,19 +88,19 @@ class SlsqpSolver:
             ev = "native" if native.available() else "torch"
         self.evaluator = ev
         self._native = native.objective_for(self.model, loss).single() if ev == "native" else None
-        # torch evaluator: the target as flat (1, 3) x 3 and (1, 4) views of one (1, 13) buffer
-        self._target_buf = torch.zeros(1, 13, dtype=torch.float64)
-        self._target_buf[0, 12] = 1.0
-        self._flat_target = tuple(self._target_buf[:, a:b] for a, b in ((0, 3), (3, 6), (6, 9), (9, 13)))
+        # torch evaluator: the target as flat (1, 3) x 3 and (1, 4) views of one packed (1, 13) buffer
+        self._target_buf = torch.zeros(1, PACKED_SIZE, dtype=torch.float64)
+        self._target_buf[0, PACKED_SLICES["quat_hand_xyzw"].stop - 1] = 1.0  # w: a unit quaternion
+        self._flat_target = tuple(self._target_buf[:, sl] for sl in PACKED_SLICES.values())
 
     def set_target(self, target: HumanFrames) -> None:
         """Make one frame (batch shape ``()``) the target of later ``loss_and_grad`` calls."""
         if target.batch_shape != torch.Size([]):
             raise ValueError(f"SlsqpSolver solves one frame; got batch shape {tuple(target.batch_shape)}")
-        fields = (target.p_shoulder_m, target.p_elbow_m, target.p_hand_m, target.quat_hand_xyzw)
         if self._native is not None:
-            self._native.set_target(*(a.tolist() for a in fields))  # lists: a few us, a torch.cat ~20 us
+            self._native.set_packed_target(target.packed())
         else:
+            fields = (target.p_shoulder_m, target.p_elbow_m, target.p_hand_m, target.quat_hand_xyzw)
             with torch.no_grad():  # a target that requires a gradient must not make the buffer part of a graph
                 for mine, theirs in zip(self._flat_target, fields):
                     mine[0].copy_(theirs)
