@@ -107,7 +107,9 @@ class Retargeter:
         self._model64 = model.to(dtype=torch.float64, device="cpu")
         self.warm_solver = cfg.warm_solver
         self._slsqp = SlsqpSolver(self._model64, loss, cfg.slsqp) if self.warm_solver == "slsqp" else None
-        self._warm_lbfgs = WarmLbfgs(model, loss, cfg.warm_lbfgs) if self.warm_solver == "lbfgs" else None
+        v_cmd = model.velocity_np * (cfg.max_speed_scale or 1.0)  # the rate limit's joint speeds
+        self._warm_lbfgs = WarmLbfgs(model, loss, cfg.warm_lbfgs, v_max=v_cmd) if self.warm_solver == "lbfgs" else None
+        self._fused = self._warm_lbfgs is not None and self._warm_lbfgs.backend == "native"
         self._arm = self._model64.proportions()
         self._p_shoulder0 = self._arm.p_root_shoulder.to("cpu", torch.float64).numpy()
         self._reach_limit_m = reach_limit_m(self._arm, cfg.reach_margin)
@@ -199,6 +201,7 @@ class Retargeter:
 
         stale = self._last_t is not None and t_s is not None and (t_s - self._last_t) > self.cfg.stale_after_s
         mode = "multistart" if (self._warm is None or stale) else "warm"
+        dt_rate = self._rate_dt(t_s, stale)
         try:  # a solver failure must never escape into a control loop
             if mode == "multistart":
                 seed = self._last_cmd if self._last_cmd is not None else self._model64.home_q_np()
@@ -208,6 +211,11 @@ class Retargeter:
                 if not r.accepted:
                     return self._fail(f"solver: SLSQP did not converge ({r.message})", t0, mode)
                 q = r.q_rad
+            elif self._fused:  # the native warm step: solve, clip, rate limit and terms in one call
+                w = self._warm_lbfgs.step(tgt, self._warm_start(t_s), self._last_cmd, dt_rate)
+                if not w.accepted:
+                    return self._fail("solver: warm L-BFGS gave a non-finite loss", t0, mode)
+                return self._accept(w.q_rad, w.cmd_rad, w.rate_limited, w.cmd_terms, mode, t_s, t0)
             else:
                 w = self._warm_lbfgs.solve(target, self._warm_start(t_s), packed=tgt)
                 if not w.accepted:
@@ -218,35 +226,27 @@ class Retargeter:
         if not np.all(np.isfinite(q)):
             return self._fail("solver: non-finite solution", t0, mode)
         q = self._clip(q)
-
         cmd, limited = q, False
-        if self.cfg.max_speed_scale is not None and self._last_cmd is not None:
-            dt = self.cfg.default_dt_s if (t_s is None or self._last_t is None) else max(t_s - self._last_t, 0.0)
-            if stale:
-                dt = self.cfg.default_dt_s  # after a gap, move no faster than one nominal step
-            step = self.cfg.max_speed_scale * self._v_max * dt
-            delta = np.minimum(np.maximum(q - self._last_cmd, -step), step)
-            cmd = self._clip(self._last_cmd + delta)
+        if dt_rate is not None:
+            step = self.cfg.max_speed_scale * self._v_max * dt_rate
+            cmd = self._clip(self._last_cmd + np.minimum(np.maximum(q - self._last_cmd, -step), step))
             limited = bool(np.any(np.abs(cmd - q) > 1e-12))
+        return self._accept(q, cmd, limited, self._terms(cmd, target, tgt), mode, t_s, t0)
 
-        total, eps_s, eps_o, eps_ee, ee = self._terms(cmd, target, tgt)
+    def _rate_dt(self, t_s: float | None, stale: bool) -> float | None:
+        """The time step (s) of this frame's rate limit, or None where no limit applies (disabled,
+        or no command yet). After a lost stream, one nominal step: move no faster than that."""
+        if self.cfg.max_speed_scale is None or self._last_cmd is None:
+            return None
+        if stale or t_s is None or self._last_t is None:
+            return self.cfg.default_dt_s
+        return max(t_s - self._last_t, 0.0)
+
+    def _accept(self, q: np.ndarray, cmd: np.ndarray, limited: bool, terms, mode: str, t_s: float | None, t0: float) -> RetargetResult:
+        """Take the solution ``q`` and command ``cmd`` (with its ``terms``) as the stream's new state."""
         self._warm_prev = None if mode == "multistart" else (self._warm, self._last_t)
         self._warm = q
         self._last_cmd = cmd
         if t_s is not None:
             self._last_t = t_s
-        return RetargetResult(
-            True,
-            "",
-            self.joint_names,
-            cmd,
-            q,
-            total,
-            eps_s,
-            eps_o,
-            eps_ee,
-            ee,
-            time.perf_counter() - t0,
-            mode,
-            limited,
-        )
+        return RetargetResult(True, "", self.joint_names, cmd, q, *terms, time.perf_counter() - t0, mode, limited)

@@ -15,7 +15,7 @@ from ocra_torch.loss.objective import fk_targets
 from ocra_torch.retargeter import predict_start
 from ocra_torch.robots import load_robot
 from ocra_torch.solvers.lbfgs import LbfgsConfig
-from ocra_torch.solvers.reparam import START_MARGIN, Reparam
+from ocra_torch.solvers.reparam import START_MARGIN
 from ocra_torch.solvers.lbfgs_warm import WARM_LBFGS, WarmLbfgs
 
 needs_native = pytest.mark.skipif(not native.available(), reason=f"native kernels unavailable: {native.error()}")
@@ -81,7 +81,6 @@ def test_a_start_on_a_joint_limit_can_leave_it(robot, side):
     m64 = model
     limit = getattr(m64, f"{side}_np")
     inward = -0.1 if side == "upper" else 0.1
-    rp = Reparam(m64)
     for j in np.flatnonzero(m64.bounded.numpy()):
         q_true = m64.home_q_np()
         q_true[j] = limit[j] + inward
@@ -92,11 +91,9 @@ def test_a_start_on_a_joint_limit_can_leave_it(robot, side):
         e = errors(m64, r.q_rad[None], tg.unsqueeze(0))
         assert e["ee_m"][0] < 1e-5 and e["orientation_deg"][0] < 1e-2, f"joint {j} ({m64.joint_names[j]})"
 
-        kernel = native.objective_for(m64, cfg.loss).single_lbfgs(WARM_LBFGS)
-        fields = (tg.p_shoulder_m, tg.p_elbow_m, tg.p_hand_m, tg.quat_hand_xyzw)
-        kernel.set_target(torch.cat(fields).numpy())
-        z, _, _ = kernel.solve(rp.z(torch.as_tensor(q0)).numpy(), WARM_LBFGS.max_iter)  # no margin
-        moved = abs(float(rp.q(torch.as_tensor(z))[j]) - limit[j])
+        kernel = native.objective_for(m64, cfg.loss).warm_step(WARM_LBFGS, m64.lower_np, m64.upper_np, m64.velocity_np)
+        q, _, _, _, _ = kernel.run(tg.packed(), q0, 0.0, WARM_LBFGS.max_iter)  # no margin
+        moved = abs(float(q[j]) - limit[j])
         assert moved < 0.05, f"joint {j} moved {moved} rad of the 0.1 towards its target without the margin"
     assert START_MARGIN > 0
 
@@ -116,3 +113,51 @@ def test_cold_solves_get_the_cold_budget_and_bad_targets_are_not_accepted(robot)
     assert not r.accepted
     with pytest.raises(ValueError, match="one frame"):
         solver.solve(tg, home)
+
+
+@needs_native
+def test_step_is_the_solve_then_the_rate_limit_then_the_commands_terms(robot):
+    """WarmLbfgs.step (one kernel call) against its parts done separately: the solve, the rate
+    limit written out here, and the loss terms of the torch definition at the command."""
+    from ocra_torch.loss.objective import ocra_loss
+
+    model, cfg = robot
+    q_true, tg = _stream(model, 12)
+    v_max = 0.2 * model.velocity_np  # slow enough that some joints are limited
+    solver = WarmLbfgs(model, cfg.loss, v_max=v_max)
+    dt, limited_any = 1 / 30, False
+    for k in range(2, 12):
+        q0, q_last = q_true[k - 1], q_true[k - 2]
+        s = solver.step(tg[k].packed(), q0, q_last, dt)
+        ref = solver.solve(tg[k], q0)
+        np.testing.assert_array_equal(s.q_rad, ref.q_rad)
+        assert s.accepted and s.loss == ref.loss
+        cmd = np.clip(q_last + np.clip(ref.q_rad - q_last, -v_max * dt, v_max * dt), model.lower_np, model.upper_np)
+        np.testing.assert_allclose(s.cmd_rad, cmd, rtol=0, atol=1e-15)
+        assert s.rate_limited == bool(np.any(np.abs(cmd - ref.q_rad) > 1e-12))
+        limited_any |= s.rate_limited
+        with torch.no_grad():
+            t = ocra_loss(model, torch.as_tensor(cmd), tg[k], cfg.loss)
+            ee = float((model.fk(torch.as_tensor(cmd)).p_root_chain[-1] - tg[k].p_hand_m).norm())
+        np.testing.assert_allclose(s.cmd_terms, (float(t.total), float(t.eps_s), float(t.eps_o), float(t.eps_ee), ee),
+                                   rtol=1e-10, atol=1e-13)  # fmt: skip
+    assert limited_any
+    free = solver.step(tg[3].packed(), q_true[2])  # no last command: the command is the solution
+    np.testing.assert_array_equal(free.cmd_rad, free.q_rad)
+    assert not free.rate_limited
+
+
+@needs_native
+def test_step_keeps_a_non_finite_solution_non_finite(robot):
+    """A NaN start makes a NaN solution; the kernel's clip into the limits must not turn it into
+    a finite joint value on a limit (fmin/fmax would), and a NaN target is not accepted."""
+    model, cfg = robot
+    q_true, tg = _stream(model, 2)
+    solver = WarmLbfgs(model, cfg.loss)
+    q0 = q_true[0].copy()
+    q0[1] = np.nan
+    s = solver.step(tg[1].packed(), q0, q_true[0], 1 / 30)
+    assert not s.accepted and np.isnan(s.q_rad[1]) and np.isnan(s.cmd_rad[1])
+    bad = tg[1].packed().copy()
+    bad[3] = np.nan
+    assert not solver.step(bad, q_true[0], q_true[0], 1 / 30).accepted

@@ -10,7 +10,7 @@ from ocra_torch.targets.human import HumanFrames
 from ocra_torch.loss.objective import fk_targets
 from ocra_torch.retargeter import Retargeter, RetargeterConfig
 from ocra_torch.robots import load_robot
-from ocra_torch.solvers.lbfgs_warm import WarmResult
+from ocra_torch.solvers.lbfgs_warm import WarmResult, WarmStepResult
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +71,10 @@ def test_unreachable_frame_is_not_sent_to_the_solver(rx200, stream):
     model, cfg = rx200
     _, targets = stream
     rt = Retargeter(model, cfg.loss)
-    far = targets[0].with_positions(targets[0].p_shoulder_m, targets[0].p_elbow_m, targets[0].p_hand_m + 5.0)
+    # the forearm stretched by 1 m: a plausible arm (segments under 1.5 m) the robot cannot reach
+    t0 = targets[0]
+    fore = t0.p_hand_m - t0.p_elbow_m
+    far = t0.with_positions(t0.p_shoulder_m, t0.p_elbow_m, t0.p_hand_m + fore / fore.norm())
     r = rt.solve(far, 0.0)
     assert not r.ok and r.reason.startswith("unreachable")
     assert rt._warm is None
@@ -123,14 +126,18 @@ def test_solver_exception_is_reported_not_raised(rx200, stream, monkeypatch, war
     def boom(*a, **k):
         raise RuntimeError("solver exploded")
 
-    monkeypatch.setattr(rt._slsqp if warm_solver == "slsqp" else rt._warm_lbfgs, "solve", boom)
+    # the native warm path is WarmLbfgs.step (solve, rate limit and terms in one kernel call)
+    method = "step" if warm_solver == "lbfgs" and rt._fused else "solve"
+    monkeypatch.setattr(rt._slsqp if warm_solver == "slsqp" else rt._warm_lbfgs, method, boom)
     r = rt.solve(targets[1], 1 / 30)
     assert not r.ok and "solver exploded" in r.reason
     cmd = rt._last_cmd.copy()
     monkeypatch.undo()
     if warm_solver == "lbfgs":  # a non-finite loss is not a command
-        nan = WarmResult(np.full(model.dof, np.nan), float("nan"), False, 1, "native")
-        monkeypatch.setattr(rt._warm_lbfgs, "solve", lambda *a, **k: nan)
+        q_nan = np.full(model.dof, np.nan)
+        nan = (WarmStepResult(q_nan, q_nan, float("nan"), False, 1, False, (float("nan"),) * 5) if rt._fused
+               else WarmResult(q_nan, float("nan"), False, 1, "torch"))  # fmt: skip
+        monkeypatch.setattr(rt._warm_lbfgs, method, lambda *a, **k: nan)
         r = rt.solve(targets[1], 1 / 30)
         assert not r.ok and "non-finite" in r.reason
         np.testing.assert_array_equal(rt._last_cmd, cmd)
@@ -178,8 +185,9 @@ def test_predicted_warm_start_moves_on_at_the_last_velocity(rx200, stream, warm_
     for mode in ("predict", "previous"):
         rt = Retargeter(model, cfg.loss, RetargeterConfig(warm_solver=warm_solver, warm_start=mode, max_speed_scale=None))
         solver = rt._slsqp if warm_solver == "slsqp" else rt._warm_lbfgs
-        starts, solve = [], solver.solve
-        solver.solve = lambda target, q0, warm=True, **kw: (starts.append(np.array(q0)), solve(target, q0, warm=warm, **kw))[1]
+        name = "step" if warm_solver == "lbfgs" and rt._fused else "solve"  # the method the Retargeter calls
+        starts, inner = [], getattr(solver, name)
+        setattr(solver, name, lambda target, q0, *a, **kw: (starts.append(np.array(q0)), inner(target, q0, *a, **kw))[1])
         times = [0.0, 1 / 30, 2 / 30, 4 / 30, 5 / 30]  # a frame skipped before the fourth
         res = [rt.solve(targets[k], t) for k, t in enumerate(times)]
         assert all(r.ok for r in res)

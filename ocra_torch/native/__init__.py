@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from .layout import TARGET_FIELDS, TARGET_SIZE, TARGET_SLICES, TERM_FIELDS, lbfgs_params, target_array, target_vector
 from .loader import available, error, kernel_path, library
-from .objective import NativeObjective, SingleEval, SingleLbfgs, objective_for
+from .objective import NativeObjective, SingleEval, WarmStep, objective_for
 from .peak import peak_rate
 
 __all__ = [
@@ -32,7 +32,7 @@ __all__ = [
     "TERM_FIELDS",
     "NativeObjective",
     "SingleEval",
-    "SingleLbfgs",
+    "WarmStep",
     "available",
     "error",
     "kernel_path",

@@ -36,6 +36,8 @@ _SIGNATURES = {
     "ocra_eval": (None, [_vp, _c_int, _dptr, _dptr, _c_int, _dptr, _dptr, _dptr]),
     "ocra_eval_mt": (_c_int, [_vp, _c_int, _dptr, _dptr, _c_int, _dptr, _dptr, _dptr, _c_int]),
     "ocra_lbfgs": (None, [_vp, _c_int, _c_int, _dptr, _dptr, _dptr, _iptr, _dptr, _c_int, _iptr, _dptr, _iptr]),
+    "ocra_warm_step": (None, [_vp, _dptr, _dptr, ctypes.c_double, _dptr, _dptr, ctypes.c_double, _iptr, _dptr, _dptr, _dptr,
+                              _dptr, _iptr]),
     "ocra_sweep": (_c_int, [_vp, _c_int, _c_int, _c_int, _dptr, _dptr, _dptr, _iptr, _dptr]),
     "ocra_peak_scalar": (None, [_c_int, _c_int, _dptr]),
     "ocra_peak_simd": (None, [_c_int, _c_int, _dptr]),

@@ -17,7 +17,9 @@ from ..model.kinematics import FIXED
 from ..loss.terms import LossConfig
 from ..model.robot import RobotModel
 from .chunks import run_chunks
-from .layout import LBFGS_INTS, ROBOT_FLOAT_HEADER, ROBOT_INT_HEADER, TARGET_SIZE, TERM_FIELDS, lbfgs_params, pack, target_vector
+from .layout import (
+    LBFGS_INTS, ROBOT_FLOAT_HEADER, ROBOT_INT_HEADER, TARGET_SIZE, TERM_FIELDS, WARM_FIELDS, lbfgs_params, pack, target_vector,
+)
 from .loader import dptr, iptr, require
 
 # batched evaluations split over the C pool's threads from this many configurations per thread
@@ -104,9 +106,9 @@ class NativeObjective:
         """A one-configuration evaluator with preallocated buffers (the SLSQP path)."""
         return SingleEval(self)
 
-    def single_lbfgs(self, cfg) -> "SingleLbfgs":
-        """A one-start, one-target L-BFGS with preallocated buffers (the warm per-frame solve)."""
-        return SingleLbfgs(self, cfg)
+    def warm_step(self, cfg, lower: np.ndarray, upper: np.ndarray, v_max: np.ndarray) -> "WarmStep":
+        """The live warm step (one-start L-BFGS, clip, rate limit, terms) with preallocated buffers."""
+        return WarmStep(self, cfg, lower, upper, v_max)
 
     def lbfgs(
         self, tgt: np.ndarray, z0: np.ndarray, restart_at: list[int], z_restarts: np.ndarray | None, cfg, threads: int | None = None
@@ -199,32 +201,37 @@ class SingleEval:
         return float(self._f[0]), self._g.copy()
 
 
-class SingleLbfgs:
-    """L-BFGS in the sine variables from one start against one target, no restarts: one kernel
-    call, buffers preallocated (the per-frame cost is the iterations, not the call)."""
+class WarmStep:
+    """The live frame's warm step in one kernel call (``ocra_warm_step``), buffers preallocated:
+    L-BFGS in the sine variables from one start against one target, no restarts; the solution
+    clipped into the limits; the command rate-limited from the last one; the command's terms."""
 
-    def __init__(self, obj: NativeObjective, cfg) -> None:
+    def __init__(self, obj: NativeObjective, cfg, lower: np.ndarray, upper: np.ndarray, v_max: np.ndarray) -> None:
         self._lib = obj._lib
         self._robot = obj._robot
-        self.dof = obj.dof
+        self.dof = n = obj.dof
         self._ip, self._dp = lbfgs_params(cfg)
+        self._lim = np.ascontiguousarray(np.concatenate([lower, upper, v_max]), dtype=np.float64)
         self._t = np.zeros(TARGET_SIZE)
-        self._z = np.zeros(obj.dof)
-        self._f = np.zeros(1)
-        self._ra = np.zeros(1, dtype=np.int32)
-        self._zr = np.zeros(1)
-        self._it = np.zeros(1, dtype=np.int32)
-        self._args = (dptr(self._t), dptr(self._z), dptr(self._f), iptr(self._ra), dptr(self._zr))
-        self._pip, self._pdp, self._pit = iptr(self._ip), dptr(self._dp), iptr(self._it)
+        self._q0, self._last = np.zeros(n), np.zeros(n)
+        self._q, self._cmd = np.zeros(n), np.zeros(n)
+        self._out = np.zeros(len(WARM_FIELDS))
+        self._info = np.zeros(2, dtype=np.int32)
+        self._p = {k: dptr(getattr(self, k)) for k in ("_t", "_lim", "_q0", "_last", "_q", "_cmd", "_out", "_dp")}
+        self._pip, self._pinfo = iptr(self._ip), iptr(self._info)
 
-    def set_target(self, tgt) -> None:
-        """``tgt`` (TARGET_SIZE,): a row of :func:`target_array`."""
+    def run(self, tgt, q0, margin: float, max_iter: int, q_last=None, dt_s: float = -1.0):
+        """``tgt`` (TARGET_SIZE,), start ``q0`` (dof,); with ``q_last`` and ``dt_s >= 0`` the command
+        moves at most ``dt_s * v_max`` from ``q_last``. Returns ``(q, cmd, out (WARM_FIELDS), iterations,
+        rate_limited)``; ``q`` and ``cmd`` are fresh arrays."""
+        p = self._p
         self._t[:] = tgt
-
-    def solve(self, z0, max_iter: int) -> tuple[np.ndarray, float, int]:
-        """From ``z0`` (dof,), at most ``max_iter`` iterations: ``(z, L, iterations)``."""
-        self._z[:] = z0
+        self._q0[:] = q0
         self._ip[_MAX_ITER] = max_iter
-        pt, pz, pf, pra, pzr = self._args
-        self._lib.ocra_lbfgs(self._robot, 1, 1, pt, pz, pf, pra, pzr, 1, self._pip, self._pdp, self._pit)
-        return self._z.copy(), float(self._f[0]), int(self._it[0])
+        last = None
+        if q_last is not None:
+            self._last[:] = q_last
+            last = p["_last"]
+        self._lib.ocra_warm_step(self._robot, p["_t"], p["_lim"], margin, p["_q0"], last, dt_s, self._pip, p["_dp"], p["_q"],
+                                 p["_cmd"], p["_out"], self._pinfo)  # fmt: skip
+        return self._q.copy(), self._cmd.copy(), self._out, int(self._info[0]), bool(self._info[1])

@@ -4,9 +4,9 @@ One start (the warm start, moved ``START_MARGIN`` inside any limit it sits on), 
 ``cfg.max_iter`` iterations at most (``cold_max_iter`` for a cold solve), in the sine variables
 of ``lbfgs_multistart`` so every iterate is within the joint limits. On the native kernels
 (float64 CPU; the default wherever they build) the whole solve is one C call with
-preallocated buffers, about 50 us on the rx200 stream, against 75 us for SLSQP on the
-reference loss, which stops 4 cm short (docs/solvers.md); elsewhere it is
-``lbfgs_multistart`` with K = 1 on the model's own device and dtype.
+preallocated buffers (``ocra_warm_step``), and :meth:`WarmLbfgs.step` adds the live frame's rate
+limit and the command's loss terms to that same call; elsewhere it is ``lbfgs_multistart``
+with K = 1 on the model's own device and dtype.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from ..targets.human import HumanFrames
 from ..loss.terms import LossConfig
 from ..model.robot import RobotModel
 from .lbfgs import LbfgsConfig, lbfgs_multistart, resolve_backend
-from .reparam import START_MARGIN, Reparam
+from .reparam import START_MARGIN
 
 WARM_LBFGS = LbfgsConfig(num_starts=1, max_iter=30, restart_every=0, check_every=1)
 
@@ -36,10 +36,27 @@ class WarmResult:
     backend: str  # "native" | "torch"
 
 
+@dataclass(frozen=True)
+class WarmStepResult:
+    """:meth:`WarmLbfgs.step`: the solution, the rate-limited command and the command's terms."""
+
+    q_rad: np.ndarray  # (dof,) the solution, within the joint limits
+    cmd_rad: np.ndarray  # (dof,) the command: the solution moved at most dt * v_max from the last one
+    loss: float  # at the solution
+    accepted: bool  # finite loss and solution
+    iterations: int
+    rate_limited: bool  # the command differs from the solution
+    cmd_terms: tuple[float, float, float, float, float]  # (L, eps_s, eps_o, eps_ee, EE-to-hand m) at the command
+
+
 class WarmLbfgs:
     """``solve(target, q0)`` for one robot and loss; everything per robot built once."""
 
-    def __init__(self, model: RobotModel, loss: LossConfig = LossConfig(), cfg: LbfgsConfig = WARM_LBFGS, cold_max_iter: int = 200) -> None:
+    def __init__(
+        self, model: RobotModel, loss: LossConfig = LossConfig(), cfg: LbfgsConfig = WARM_LBFGS, cold_max_iter: int = 200,
+        v_max: np.ndarray | None = None,
+    ) -> None:
+        """``v_max``: the per-joint speed limit of :meth:`step` (default the URDF's velocities)."""
         self.model = model
         self.loss_cfg = loss
         self.cfg = replace(cfg, num_starts=1, restart_every=0)
@@ -49,9 +66,8 @@ class WarmLbfgs:
         self.backend = resolve_backend(cfg, model.to(dtype=torch.float64, device="cpu"))
         if self.backend == "native":
             m64 = model.to(dtype=torch.float64, device="cpu")
-            self._rp = Reparam(m64)
-            self._lo, self._hi = m64.lower_np, m64.upper_np
-            self._kernel = native.objective_for(m64, loss).single_lbfgs(self.cfg)
+            v = m64.velocity_np if v_max is None else np.asarray(v_max, dtype=np.float64)
+            self._kernel = native.objective_for(m64, loss).warm_step(self.cfg, m64.lower_np, m64.upper_np, v)
 
     def solve(self, target: HumanFrames, q0_rad, warm: bool = True, packed: np.ndarray | None = None) -> WarmResult:
         """Solve one frame (batch shape ``()``) from ``q0_rad`` (clipped into the limits);
@@ -66,8 +82,21 @@ class WarmLbfgs:
             q = res.q_rad[0].detach().to("cpu", torch.float64).numpy()
             f = float(res.terms.total[0])
             return WarmResult(q, f, math.isfinite(f) and bool(np.isfinite(q).all()), res.iterations, self.backend)
-        self._kernel.set_target(target.packed() if packed is None else packed)
-        z0 = self._rp.z(np.asarray(q0_rad, dtype=np.float64), START_MARGIN)
-        z, f, it = self._kernel.solve(z0, max_iter)
-        q = np.minimum(np.maximum(self._rp.q(z), self._lo), self._hi)
+        q, _, out, it, _ = self._kernel.run(target.packed() if packed is None else packed, q0_rad, START_MARGIN, max_iter)
+        f = float(out[0])
         return WarmResult(q, f, math.isfinite(f) and bool(np.isfinite(q).all()), it, "native")
+
+    def step(self, packed: np.ndarray, q0_rad, q_last_rad=None, dt_s: float | None = None) -> WarmStepResult:
+        """The live frame in one kernel call (native backend only): the warm solve of the frame
+        ``packed`` (``HumanFrames.packed()``, one frame) from ``q0_rad``, then the command, the
+        solution moved at most ``dt_s * v_max`` from ``q_last_rad`` (either None: no limit), and
+        its loss terms."""
+        if self.backend != "native":
+            raise RuntimeError("WarmLbfgs.step needs the native kernel; use solve() (the torch backend)")
+        no_limit = q_last_rad is None or dt_s is None
+        q, cmd, out, it, limited = self._kernel.run(
+            packed, q0_rad, START_MARGIN, self.cfg.max_iter, None if no_limit else q_last_rad, -1.0 if no_limit else dt_s
+        )
+        f = float(out[0])
+        terms = (float(out[1]), float(out[2]), float(out[3]), float(out[4]), float(out[5]))
+        return WarmStepResult(q, cmd, f, math.isfinite(f) and bool(np.isfinite(q).all()), it, limited, terms)

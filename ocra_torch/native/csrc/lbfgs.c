@@ -289,3 +289,45 @@ OCRA_API int ocra_sweep(const Robot* R, int a, int b, int step, const double* tg
     return improved;
 }
 
+
+/* The live frame's warm step (ocra_torch.solvers.lbfgs_warm.WarmLbfgs.step), one call: L-BFGS
+   from q0 alone, no restarts (a start on a limit moved margin of the half range inside it, as
+   Reparam.z does), its solution q(z) clipped into [lo, hi]; the command: q moved at most
+   dt * vmax[j] from q_last (q_last NULL or dt < 0: q itself), clipped; the loss terms at the
+   command. lim: lo (dof), hi (dof), vmax (dof); ip, dp: LIP_*, LDP_* (LIP_N_RESTARTS ignored).
+   Out: q and cmd (dof), out (WARM_SIZE: WARM_*), info[0] the iterations, info[1] 1 where the
+   rate limit changed the command. */
+OCRA_API void ocra_warm_step(const Robot* R, const double* tgt, const double* lim, double margin, const double* q0,
+                             const double* q_last, double dt, const int* ip, const double* dp, double* q, double* cmd,
+                             double* out, int* info) {
+    LbfgsParams P = lbfgs_params(ip, dp);
+    const int n = R->dof;
+    const double *lo = lim, *hi = lim + n, *vmax = lim + 2 * n, one = 1.0 - margin;
+    double z[MAXD], g[MAXD], f;
+    int j, dummy = 0, limited = 0;
+    P.n_restarts = 0;
+    for (j = 0; j < n; j++) {
+        if (R->bounded[j]) {
+            double u = (q0[j] - R->c[j]) / (R->r[j] > 0 ? R->r[j] : 1.0);
+            z[j] = asin(u < -one ? -one : (u > one ? one : u));
+        } else {
+            z[j] = q0[j];
+        }
+    }
+    info[0] = lbfgs_frame(R, &P, 1, tgt, z, &f, &dummy, z, 0);
+    out[WARM_F] = f;
+    for (j = 0; j < n; j++) {
+        double v = R->bounded[j] ? R->c[j] + R->r[j] * sin(z[j]) : z[j];
+        q[j] = v < lo[j] ? lo[j] : (v > hi[j] ? hi[j] : v);  /* NaN stays NaN: the caller rejects it */
+        cmd[j] = q[j];
+        if (q_last && dt >= 0) {
+            double s = vmax[j] * dt, d = q[j] - q_last[j];
+            d = d < -s ? -s : (d > s ? s : d);
+            v = q_last[j] + d;
+            cmd[j] = v < lo[j] ? lo[j] : (v > hi[j] ? hi[j] : v);
+            limited |= fabs(cmd[j] - q[j]) > 1e-12;
+        }
+    }
+    info[1] = limited;
+    eval_lanes1(R, cmd, tgt, 0, &out[WARM_LOSS], g, out + WARM_TERMS);
+}

@@ -67,9 +67,16 @@
 #define LDP_RESTART_PROGRESS 6
 #define LDP_SIZE 7
 
+/* ---- the live warm step (ocra_warm_step): lim = lo[dof], hi[dof], vmax[dof]; out[WARM_SIZE] */
+#define WARM_F 0          /* loss at the solution */
+#define WARM_LOSS 1       /* loss at the command */
+#define WARM_TERMS 2      /* the command's terms, TERMS_SIZE doubles (TERM_*) */
+#define WARM_SIZE (WARM_TERMS + TERMS_SIZE)
+
 /* ocra_layout fills this many ints: TGT_SIZE, TGT_SHOULDER, TGT_ELBOW, TGT_HAND, TGT_QUAT,
-   TERMS_SIZE, RIP_HEADER, RDP_HEADER, LIP_SIZE, LDP_SIZE (the Python mirror compares them at load) */
-#define LAYOUT_SIZE 10
+   TERMS_SIZE, RIP_HEADER, RDP_HEADER, LIP_SIZE, LDP_SIZE, WARM_SIZE (the Python mirror compares
+   them at load) */
+#define LAYOUT_SIZE 11
 
 typedef struct {
     int nf, nth, dof, m, identity, has_cee, reference;
