@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io.atomic import atomic_dir
+from ..targets.human import packed_problems
 
 SKELETON_TOPIC = "/human/skeletal_data"
 GRIPPER_TOPIC = "/human/gripper_cmd"
@@ -61,8 +62,24 @@ class SkeletonRecording:
     p_hand_m: np.ndarray
     quat_hand_xyzw: np.ndarray  # (T, 4)
     gripper_open: np.ndarray | None  # (T,) bool, the last gripper command at each frame; None if no such topic
-    valid: np.ndarray  # (T,) bool: False for messages that cannot be used (fewer than 3 poses, wrong frame)
-    problems: tuple[str, ...]  # one line per kind of unusable message
+    # (T,) bool: False for messages that cannot be used: fewer than 3 poses or the wrong frame
+    # (NaN rows, counted in ``problems``), or an arm that packed_problems rejects (non-finite,
+    # zero-length or implausibly long segments, absurd positions, bad quaternion)
+    valid: np.ndarray
+    problems: tuple[str, ...]  # one line per kind of unusable message (fewer than 3 poses, wrong frame)
+
+
+def skeleton_row(msg, frame_id: str | None = SKELETON_FRAME) -> tuple[np.ndarray, str | None]:
+    """One PoseArray -> ``(13 float64 packed as HumanFrames.packed(), None)``, or
+    ``(13 NaN, problem)`` when it has fewer than 3 poses or another frame_id than ``frame_id``
+    (None accepts any). The arm itself is checked later, by ``packed_problems``."""
+    if len(msg.poses) < 3:
+        return np.full(13, math.nan), f"fewer than 3 poses ({len(msg.poses)})"
+    if frame_id is not None and msg.header.frame_id != frame_id:
+        return np.full(13, math.nan), f"frame_id {msg.header.frame_id!r} instead of {frame_id!r}"
+    p = [msg.poses[i].position for i in range(3)]
+    o = msg.poses[2].orientation
+    return np.array([*(c for v in p for c in (v.x, v.y, v.z)), o.x, o.y, o.z, o.w], dtype=np.float64), None
 
 
 def read_skeleton_bag(
@@ -107,20 +124,11 @@ def read_skeleton_bag(
             st = msg.header.stamp
             stamp_ns = int(st.sec) * 1_000_000_000 + int(st.nanosec)
             stamps.append(stamp_ns if stamp_ns > 0 else t_ns)
-            problem = None
-            if len(msg.poses) < 3:
-                problem = f"fewer than 3 poses ({len(msg.poses)})"
-            elif frame_id is not None and msg.header.frame_id != frame_id:
-                problem = f"frame_id {msg.header.frame_id!r} instead of {frame_id!r}"
+            row, problem = skeleton_row(msg, frame_id)
             if problem:
                 why[problem.split(" (")[0]] = why.get(problem.split(" (")[0], 0) + 1
-                rows.append(np.full(13, math.nan))
-                ok.append(False)
-                continue
-            p = [msg.poses[i].position for i in range(3)]
-            o = msg.poses[2].orientation
-            rows.append(np.array([*(c for v in p for c in (v.x, v.y, v.z)), o.x, o.y, o.z, o.w], dtype=np.float64))
-            ok.append(True)
+            rows.append(row)
+            ok.append(problem is None)
     finally:
         reader.close()
     if not rows:
@@ -128,6 +136,10 @@ def read_skeleton_bag(
     order = np.argsort(np.asarray(stamps, dtype=np.int64), kind="stable")
     t_ns = np.asarray(stamps, dtype=np.int64)[order]
     a = np.stack(rows)[order]
+    bad_arm = np.zeros(len(a), dtype=bool)
+    for _, mask in packed_problems(a):
+        bad_arm |= mask
+    arm_ok = ~bad_arm
     gripper = None
     if grip_t:
         gt = np.asarray(grip_t, dtype=np.int64)
@@ -142,9 +154,15 @@ def read_skeleton_bag(
         p_hand_m=a[:, 6:9],
         quat_hand_xyzw=a[:, 9:13],
         gripper_open=gripper,
-        valid=np.asarray(ok)[order],
-        problems=tuple(f"{n} message(s) with {what}" for what, n in why.items()),
+        valid=np.asarray(ok)[order] & arm_ok,
+        problems=tuple(f"{n} message(s) with {what}{_fix_for(what)}" for what, n in why.items()),
     )
+
+
+def _fix_for(problem: str) -> str:
+    if problem.startswith("frame_id"):
+        return " (set input.frame_id in the --config file to the bag's frame, or to null to accept any)"
+    return ""
 
 
 def _header(ts, t_ns: int, frame_id: str):

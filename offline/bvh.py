@@ -98,11 +98,15 @@ __all__ = [
     "arm_frames",
     "UNITS_TO_M",
     "HAND_BACK_AXES",
+    "FRAME_TIME_RANGE_S",
 ]
 
 _POS_CHANNELS = ("Xposition", "Yposition", "Zposition")
 _ROT_CHANNELS = ("Xrotation", "Yrotation", "Zrotation")
 _CHANNEL_CANON = {c.lower(): c for c in _POS_CHANNELS + _ROT_CHANNELS}
+
+#: The frame times (s) a motion-capture file can have: 10 kHz to one frame per 10 s.
+FRAME_TIME_RANGE_S = (1e-4, 10.0)
 
 #: metres per file unit for the named units.
 UNITS_TO_M: dict[str, float] = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254}
@@ -492,10 +496,15 @@ def _parse_motion(lines: list[str], motion_line: int, n_ch: int, path: str) -> t
         frame_time = float(m.group(1))
     except ValueError:
         frame_time = float("nan")
-    if not (math.isfinite(frame_time) and frame_time > 0):
-        raise BvhError(f"{path}: line {i + 1}: expected a positive frame time in seconds, got {m.group(1)!r}")
+    lo, hi = FRAME_TIME_RANGE_S
+    if not (lo <= frame_time <= hi):  # NaN fails too
+        raise BvhError(
+            f"{path}: line {i + 1}: expected a positive frame time of {lo:g} to {hi:g} s per frame "
+            f"({1 / hi:g} to {1 / lo:g} frames per second), got {m.group(1)!r}; fix the 'Frame Time:' line"
+        )
 
-    values = np.empty((n_frames, n_ch), dtype=np.float64)
+    # never more rows than lines left (a corrupt 'Frames: 10**12' must not allocate terabytes)
+    values = np.empty((min(n_frames, n - i - 1), n_ch), dtype=np.float64)
     k = 0
     for li in range(i + 1, n):
         s = lines[li].split()
@@ -546,11 +555,25 @@ def detect_joint_map(motion: BvhMotion) -> str:
     for key, jm in JOINT_MAPS.items():
         if all(v in names for v in jm.values()):
             return key
+    looked = "; ".join(
+        f"{key} looks for {', '.join(jm.values())} (not found: {', '.join(v for v in jm.values() if v not in names)})"
+        for key, jm in JOINT_MAPS.items()
+    )
     raise BvhError(
-        f"{motion.path}: no joint-map preset ({', '.join(JOINT_MAPS)}) matches this skeleton; "
-        f"pass joint_map= (a preset name or a dict with keys {', '.join(_ARM_KEYS)}). "
+        f"{motion.path}: no joint-map preset matches this skeleton's arm joints: {looked}. "
+        f"Pass joint_map= (a preset name or a dict with keys {', '.join(_ARM_KEYS)}). "
         f"The joints are: {', '.join(motion.joint_names)}"
     )
+
+
+def _check_joints_present(motion: BvhMotion, jm: dict[str, str], keys: list[str]) -> None:
+    """BvhError naming every joint of ``jm`` (for ``keys``) that the file lacks, and the file's joints."""
+    missing = [f"{jm[k]} ({k})" for k in keys if jm[k] not in motion.joint_names]
+    if missing:
+        raise BvhError(
+            f"{motion.path}: looked for the arm joint(s) {', '.join(missing)} and did not find them; "
+            f"the joints are: {', '.join(motion.joint_names)}. Pass joint_map= with this file's joint names"
+        )
 
 
 def _resolve_joint_map(motion: BvhMotion, joint_map) -> tuple[dict[str, str], str | None]:
@@ -680,6 +703,7 @@ def arm_frames(
     missing = [k for k in dict.fromkeys(need) if k not in jm]
     if missing:
         raise BvhError(f"{motion.path}: joint_map lacks the key(s) {', '.join(missing)}; it needs {', '.join(need)}")
+    _check_joints_present(motion, jm, list(dict.fromkeys(need)))
     idx = {k: motion.joint_index(jm[k]) for k in dict.fromkeys(need)}
 
     G = motion.global_transforms()

@@ -1,7 +1,7 @@
 """Keypoint tables (CSV and NPZ): one arm per file, the simplest way to bring your own data.
 
 Schema (both formats; metres, robot axes x forward, y left, z up, any origin and any arm
-length: retargeting normalises onto the robot):
+length within ``ArmPlausibility`` (segments up to 1.5 m): retargeting normalises onto the robot):
 
 =================  ============  =========================================================
 column / array     shape         meaning
@@ -79,6 +79,13 @@ def _check_times(t: np.ndarray, path: str, line_of=lambda k: None) -> None:
         raise TableError(f"{path}:{line_of(k) or f' frame {k}'}: t_s = {t[k]} does not increase (previous {t[k - 1]})")
 
 
+def _csv_cells(line: tuple[int, str], path: Path) -> list[str]:
+    try:
+        return next(csv.reader([line[1]]))
+    except csv.Error as exc:  # e.g. a cell over the csv module's field size limit
+        raise TableError(f"{path}:{line[0]}: not a CSV row ({exc})") from None
+
+
 def read_csv(path: str | Path) -> KeypointTable:
     path = Path(path)
     try:
@@ -88,7 +95,7 @@ def read_csv(path: str | Path) -> KeypointTable:
     lines = [(i + 1, ln) for i, ln in enumerate(text.splitlines()) if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
         raise TableError(f"{path}: empty; expected a header row with {', '.join(CSV_COLUMNS)}")
-    header = next(csv.reader([lines[0][1]]))
+    header = _csv_cells(lines[0], path)
     header = [h.strip() for h in header]
     missing = [c for c in CSV_COLUMNS if c not in header]
     if missing:
@@ -102,7 +109,7 @@ def read_csv(path: str | Path) -> KeypointTable:
     a = np.full((len(rows), len(CSV_COLUMNS)), np.nan)
     grip = np.ones(len(rows), dtype=bool) if g_col is not None else None
     for k, (lineno, ln) in enumerate(rows):
-        cells = next(csv.reader([ln]))
+        cells = _csv_cells((lineno, ln), path)
         if len(cells) < len(header):
             raise TableError(f"{path}:{lineno}: {len(cells)} cells, the header has {len(header)}")
         for j, c in enumerate(CSV_COLUMNS):
@@ -125,24 +132,46 @@ def read_csv(path: str | Path) -> KeypointTable:
     return KeypointTable(a[:, 0], a[:, 1:4], a[:, 4:7], a[:, 7:10], a[:, 10:14], grip)
 
 
+def _npz_array(z, name: str, path: Path, kinds: str = "biuf") -> np.ndarray:
+    """Array ``name`` of an open .npz, as stored; a TableError unless its dtype kind is in ``kinds``."""
+    try:
+        a = z[name]
+    except Exception as exc:  # object arrays (allow_pickle=False), corrupt members, bad headers
+        raise TableError(f"{path}: array {name!r} cannot be read ({type(exc).__name__}: {exc})") from None
+    if a.dtype.kind not in kinds:
+        what = {"c": "complex", "O": "object", "U": "text", "S": "bytes"}.get(a.dtype.kind, str(a.dtype))
+        raise TableError(f"{path}: array {name!r} is {what} ({a.dtype}); the schema needs real numbers")
+    return a
+
+
 def read_npz(path: str | Path) -> KeypointTable:
     path = Path(path)
     try:
         z = np.load(path, allow_pickle=False)
     except Exception as exc:
         raise TableError(f"{path}: not a readable .npz file ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(z, np.lib.npyio.NpzFile):
+        raise TableError(
+            f"{path}: a single .npy array, not an .npz archive of named arrays; save it with "
+            f"np.savez(path, {', '.join(f'{n}=...' for n in NPZ_ARRAYS)})"
+        )
     with z:
         missing = [n for n in NPZ_ARRAYS if n not in z.files]
         if missing:
             raise TableError(f"{path}: lacks array(s) {', '.join(missing)}; the schema needs {', '.join(NPZ_ARRAYS)}")
-        try:
-            arrays = {n: np.asarray(z[n], dtype=np.float64) for n in NPZ_ARRAYS}
-        except (ValueError, TypeError) as exc:
-            raise TableError(f"{path}: an array is not numeric ({exc})") from exc
-        grip = np.asarray(z["gripper_open"]).astype(bool) if "gripper_open" in z.files else None
-        side = str(z["side"]) if "side" in z.files else None
-    _check_times(arrays["t_s"], str(path))
-    return KeypointTable(**arrays, gripper_open=grip, side=side)
+        arrays = {n: _npz_array(z, n, path).astype(np.float64) for n in NPZ_ARRAYS}
+        grip = _npz_array(z, "gripper_open", path).astype(bool) if "gripper_open" in z.files else None
+        side = str(_npz_array(z, "side", path, "U")) if "side" in z.files else None
+    t = arrays["t_s"]
+    if t.ndim != 1:
+        raise TableError(f"{path}: t_s must be a 1-D array of frame times (T,), got shape {t.shape}")
+    if side not in (None, "right", "left"):
+        raise TableError(f"{path}: side must be 'right' or 'left', got {side!r}")
+    _check_times(t, str(path))
+    try:
+        return KeypointTable(**arrays, gripper_open=grip, side=side)
+    except TableError as exc:
+        raise TableError(f"{path}: {exc}") from None
 
 
 def write_csv(table: KeypointTable, path: str | Path) -> Path:

@@ -322,6 +322,66 @@ def test_unknown_joint_map_lists_joints(tmp_path):
         arm_frames(m, joint_map="vicon")
 
 
+@pytest.mark.parametrize("frame_time", ["1e300", "0", "-0.1", "nan", "inf", "-inf", "1e-5", "11", "0x10"])
+def test_implausible_frame_time_is_rejected_with_the_range(tmp_path, frame_time):
+    path = _write(tmp_path, _lines(_set(18, f"Frame Time: {frame_time}")))
+    with pytest.raises(BvhError) as ei:
+        read_bvh(path)
+    msg = str(ei.value)
+    assert str(path) in msg and "line 18" in msg and repr(frame_time) in msg
+    assert "0.0001 to 10 s per frame" in msg
+
+
+@pytest.mark.parametrize("frame_time", ["0.0001", "0.00833333", "10"])
+def test_plausible_frame_times_are_accepted(tmp_path, frame_time):
+    m = read_bvh(_write(tmp_path, _lines(_set(18, f"Frame Time: {frame_time}"))))
+    assert m.frame_time_s == float(frame_time)
+
+
+def test_zero_frames_parse_to_an_empty_clip(tmp_path):
+    text = BASE.split("MOTION")[0] + "MOTION\nFrames: 0\nFrame Time: 0.1\n"
+    m = read_bvh(_write(tmp_path, text))
+    assert m.n_frames == 0 and m.values.shape == (0, 9) and m.times_s().shape == (0,)
+
+
+def test_zero_frames_of_a_real_skeleton_give_zero_arm_frames(clips, tmp_path):
+    text = Path(clips["dataset-1_byebye_active_001"].path).read_text()
+    text = text[: text.index("MOTION")] + "MOTION\nFrames: 0\nFrame Time: 0.0333333\n"
+    t_s, frames = arm_frames(read_bvh(_write(tmp_path, text)))
+    assert t_s.shape == (0,) and tuple(frames.batch_shape) == (0,)
+
+
+def test_huge_frame_count_is_an_error_not_an_allocation(tmp_path):
+    path = _write(tmp_path, _lines(_set(17, "Frames: 1000000000000")))
+    with pytest.raises(BvhError, match=r"Frames: 1000000000000.*ends after 2"):
+        read_bvh(path)
+
+
+def test_missing_arm_joints_are_named(tmp_path):
+    m = read_bvh(_write(tmp_path, BASE))
+    with pytest.raises(BvhError) as ei:
+        detect_joint_map(m)
+    msg = str(ei.value)
+    for name in JOINT_MAPS["cmu"].values():
+        assert name in msg  # every joint looked for
+    assert "not found: RightArm, RightForeArm" in msg and "The joints are: Hips, Arm" in msg
+    with pytest.raises(BvhError) as ei:
+        arm_frames(m, joint_map="cmu", body_frame="fixed")
+    msg = str(ei.value)
+    assert "RightArm (right_shoulder), RightForeArm (right_elbow), RightHand (right_wrist)" in msg
+    assert "did not find them" in msg and "the joints are: Hips, Arm" in msg
+
+
+def test_one_missing_arm_joint_is_named_alone(tmp_path):
+    names = dict(JOINT_MAPS["cmu"], right_elbow="RightElbowJoint")
+    m = read_bvh(_write(tmp_path, _tpose_bvh(names)))
+    with pytest.raises(BvhError) as ei:
+        arm_frames(m, joint_map="cmu")
+    msg = str(ei.value)
+    assert "looked for the arm joint(s) RightForeArm (right_elbow) and did not find them" in msg
+    assert "RightElbowJoint" in msg  # among the file's joints
+
+
 # ---------------------------------------------------------------------------- presets on synthetic skeletons
 
 

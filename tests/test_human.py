@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from ocra_torch.targets.human import HumanFrames
+from ocra_torch.targets.human import DEFAULT_PLAUSIBILITY, ArmPlausibility, HumanFrames, packed_problems
 from ocra_torch.model.rotations import quat_wxyz_to_matrix, quat_xyzw_to_wxyz
 
 F64 = torch.float64
@@ -184,6 +184,12 @@ CASES = [
     ("zero_quat", dict(q=[0.0, 0.0, 0.0, 0.0]), "zero hand quaternion"),
     ("unnormalised_quat", dict(q=[0.0, 0.0, 0.0, 2.0]), "unnormalised hand quaternion"),
     ("slightly_unnormalised_quat", dict(q=[0.0, 0.0, 0.0, 1.002]), "unnormalised hand quaternion"),
+    # implausible arms (frame 2: s = (0.02, 0.02, 0.02), e = (0.32, 0.02, 0.02), h = (0.32, 0.27, 0.02))
+    ("hand_10m_away", dict(h=[10.32, 0.02, 0.02]), "implausibly long forearm"),
+    ("long_upper_arm", dict(e=[1.6, 0.02, 0.02]), "implausibly long upper arm"),
+    ("huge_hand", dict(h=[1e300, 0.02, 0.02]), "more than 1000 m from the origin"),
+    ("elbow_at_9e205", dict(e=[9e205, 0.02, 0.02]), "more than 1000 m from the origin"),
+    ("arm_2km_away", dict(s=[2000.02, 0.0, 0.0], e=[2000.32, 0.0, 0.0], h=[2000.32, 0.25, 0.0]), "more than 1000 m"),
 ]
 
 
@@ -256,3 +262,57 @@ def test_check_reports_first_frame_and_count():
     assert f.valid_mask().tolist() == [True, False, True, False, True]
     with pytest.raises(ValueError, match=r"upper arm .* at frame \(1,\) \(2 frame\(s\) affected\)"):
         f.check()
+
+
+# --------------------------------------------------------------------------- plausibility limits
+def test_huge_root_positions_are_invalid():
+    # the whole arm moved by 1e300: the segments vanish in rounding, the positions are absurd
+    g = good_arm()
+    f = HumanFrames.from_arrays(*(np.add(g[k], 1e300) for k in "seh"), g["q"])
+    flagged = [what for what, mask in f.problems() if bool(mask)]
+    assert not bool(f.valid_mask()) and any("1000 m" in w for w in flagged)
+
+
+def test_default_limits_accept_real_arm_scales():
+    # human arms and the robot-scale targets (so101 ~0.11 m ... large cobots ~0.86 m), up to 1.5 m,
+    # anywhere within 1 km of the origin
+    for upper, fore in ((0.243, 0.223), (0.11, 0.13), (0.425, 0.392), (0.862, 0.728), (1.5, 1.5)):
+        f = HumanFrames.from_arrays([500.0, -200.0, 1.0], [500.0 + upper, -200.0, 1.0],
+                                    [500.0 + upper, -200.0 + fore, 1.0], [0.0, 0.0, 0.0, 1.0])
+        assert bool(f.valid_mask()), (upper, fore)
+
+
+def test_limits_are_configurable():
+    f = batch_with(0)  # upper arms 0.3 m, forearms 0.25 m, coordinates up to 0.30, 0.31, 0.32, 0.33 m
+    assert f.valid_mask(ArmPlausibility(max_segment_m=0.28)).tolist() == [False] * 4
+    with pytest.raises(ValueError, match=r"implausibly long upper arm \(shoulder-elbow > 0.28 m"):
+        f.check(ArmPlausibility(max_segment_m=0.28))
+    assert f.valid_mask(ArmPlausibility(max_abs_position_m=0.315)).tolist() == [True, True, False, False]
+    near = batch_with(2, e=[0.02 + 2e-3, 0.02, 0.02])  # a 2 mm upper arm
+    assert near.valid_mask().tolist() == [True] * 4
+    assert near.valid_mask(ArmPlausibility(min_segment_m=0.01)).tolist() == [True, True, False, True]
+    wide = batch_with(2, h=[10.32, 0.02, 0.02])
+    assert wide.valid_mask(ArmPlausibility(max_segment_m=20.0)).tolist() == [True] * 4
+
+
+def test_default_limits_are_the_documented_ones():
+    assert DEFAULT_PLAUSIBILITY == ArmPlausibility()
+    assert (DEFAULT_PLAUSIBILITY.min_segment_m, DEFAULT_PLAUSIBILITY.max_segment_m,
+            DEFAULT_PLAUSIBILITY.max_abs_position_m) == (1e-6, 1.5, 1e3)
+
+
+@pytest.mark.parametrize("kw", [dict(max_segment_m=0.0), dict(min_segment_m=-1.0), dict(max_segment_m=math.nan),
+                                dict(max_abs_position_m=0.0), dict(max_segment_m=math.inf), dict(min_segment_m=True)])
+def test_bad_limits_are_rejected(kw):
+    with pytest.raises(ValueError, match="ArmPlausibility"):
+        ArmPlausibility(**kw)
+
+
+def test_packed_problems_is_vectorised_over_any_batch():
+    x = np.tile(batch_with(0).packed()[0], (3, 5, 1))
+    x[1, 2, 6] = 50.0  # a hand 50 m out
+    masks = dict(packed_problems(x))
+    bad = np.zeros((3, 5), dtype=bool)
+    bad[1, 2] = True
+    np.testing.assert_array_equal(masks["an implausibly long forearm (elbow-hand > 1.5 m; positions must be metres)"], bad)
+    assert sum(m for m in masks.values()).max() == 1  # each bad frame named once

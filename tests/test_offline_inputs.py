@@ -86,6 +86,66 @@ def test_npz_errors(tmp_path, motion):
         load_clip(junk)
 
 
+def _npz_arrays(motion) -> dict:
+    return dict(t_s=motion.t_s, p_shoulder_m=motion.p_shoulder_m, p_elbow_m=motion.p_elbow_m,
+                p_hand_m=motion.p_hand_m, quat_hand_xyzw=motion.quat_hand_xyzw)
+
+
+def test_npy_given_as_npz_is_a_clear_error(tmp_path, motion):
+    path = tmp_path / "arm.npz"
+    with open(path, "wb") as fh:
+        np.save(fh, motion.p_hand_m)  # a plain .npy array under an .npz name
+    with pytest.raises(table.TableError, match=r"arm.npz: a single .npy array, not an .npz archive.*np.savez"):
+        load_clip(path)
+
+
+@pytest.mark.parametrize(
+    "edit, match",
+    [
+        (lambda a: a.update(t_s=np.float64(0.5)), r"t_s must be a 1-D array .* got shape \(\)"),
+        (lambda a: a.update(t_s=a["t_s"][:-3]), r"bad.npz: p_shoulder_m must have shape \(57, 3\)"),
+        (lambda a: a.update(t_s=a["t_s"][::-1].copy()), r"bad.npz: frame 1: t_s = .* does not increase"),
+        (lambda a: a["t_s"].__setitem__(7, np.inf), r"bad.npz: frame 7: t_s is not a finite number"),
+        (lambda a: a.update(p_hand_m=a["p_hand_m"] + 1j), r"array 'p_hand_m' is complex"),
+        (lambda a: a.update(t_s=a["t_s"].astype(np.complex128)), r"array 't_s' is complex"),
+        (lambda a: a.update(quat_hand_xyzw=np.array([None] * 60, dtype=object)), r"array 'quat_hand_xyzw' cannot be read"),
+        (lambda a: a.update(p_elbow_m=a["p_elbow_m"].astype(str)), r"array 'p_elbow_m' is text"),
+        (lambda a: a.update(side=np.array("up")), r"side must be 'right' or 'left', got 'up'"),
+        (lambda a: a.update(gripper_open=np.array([{}] * 60, dtype=object)), r"array 'gripper_open' cannot be read"),
+    ],
+)
+def test_npz_content_errors_name_file_and_array(tmp_path, motion, edit, match):
+    arrays = {k: np.array(v, copy=True) for k, v in _npz_arrays(motion).items()}
+    edit(arrays)
+    path = tmp_path / "bad.npz"
+    np.savez(path, **arrays)
+    with pytest.raises(table.TableError, match=match):
+        load_clip(path)
+
+
+def test_huge_and_far_table_values_are_invalid_frames(tmp_path, motion):
+    kp = keypoints(motion, gripper=False)
+    hand = kp.p_hand_m.copy()
+    hand[3] = [1e300, 0.0, 0.0]  # huge
+    hand[9] = kp.p_elbow_m[9] + [10.0, 0.0, 0.0]  # a hand 10 m from the elbow
+    elbow = kp.p_elbow_m.copy()
+    elbow[12] = [9e205, 0.0, 0.0]
+    bad = table.KeypointTable(kp.t_s, kp.p_shoulder_m, elbow, hand, kp.quat_hand_xyzw)
+    for fmt in ("csv", "npz"):
+        clip = load_clip(getattr(table, f"write_{fmt}")(bad, tmp_path / f"far.{fmt}"))
+        valid = clip.frames.valid_mask().numpy()
+        assert np.flatnonzero(~valid).tolist() == [3, 9, 12], fmt
+
+
+def test_csv_cell_over_the_csv_field_limit_is_a_table_error(tmp_path, motion):
+    path = table.write_csv(keypoints(motion, gripper=False), tmp_path / "arm.csv")
+    lines = path.read_text().splitlines()
+    lines[2] = '"' + "1" * 200_000 + '"' + lines[2][lines[2].index(","):]
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(table.TableError, match=r"arm.csv:3: not a CSV row"):
+        load_clip(path)
+
+
 def test_unknown_and_missing_inputs(tmp_path):
     (tmp_path / "notes.txt").write_text("hello")
     with pytest.raises(ValueError, match="unknown input type '.txt'"):
@@ -118,6 +178,22 @@ def test_bag_bad_messages_become_invalid_frames(tmp_path, motion):
     assert rec.valid.all()
     clip = load_clip(a, InputConfig(frame_id="camera_link"))
     assert not clip.frames.valid_mask().any() and clip.notes
+    assert clip.notes == ("20 message(s) with frame_id 'mocap_world' instead of 'camera_link' "
+                          "(set input.frame_id in the --config file to the bag's frame, or to null to accept any)",)
+
+
+def test_bag_message_with_absurd_arm_is_an_invalid_frame(tmp_path, motion):
+    kp = keypoints(motion, gripper=False)
+    elbow, hand = kp.p_elbow_m[:20].copy(), kp.p_hand_m[:20].copy()
+    elbow[5] = [9e205, 0.0, 0.0]  # the corrupt MCAP frame of the issue
+    hand[8] = elbow[8] + [0.0, 10.0, 0.0]  # a hand 10 m away
+    hand[11] = [np.nan, 0.0, 0.0]
+    bag = write_skeleton_bag(tmp_path / "corrupt", kp.t_s[:20], kp.p_shoulder_m[:20], elbow, hand, kp.quat_hand_xyzw[:20])
+    rec = read_skeleton_bag(bag)
+    assert np.flatnonzero(~rec.valid).tolist() == [5, 8, 11]
+    assert rec.p_elbow_m[5, 0] == 9e205  # kept as read; only marked
+    clip = load_clip(bag)
+    assert np.flatnonzero(~clip.frames.valid_mask().numpy()).tolist() == [5, 8, 11]
 
 
 def test_bag_errors(tmp_path, motion):

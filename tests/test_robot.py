@@ -700,3 +700,20 @@ def test_load_robot_with_another_ee_picks_landmarks_on_the_new_path():
     assert model.joint_names == ("waist", "shoulder", "elbow", "wrist_angle")
     assert model.chain_links == (model.shoulder_link, model.elbow_link, "rx200/wrist_link")
     assert model.shoulder_link == "rx200/upper_arm_link" and model.elbow_link == "rx200/forearm_link"
+
+
+@pytest.mark.parametrize("value", [math.inf, -math.inf, math.nan, 10**400, "abc", True])
+def test_fixed_joint_value_must_be_a_finite_number(value, shared_robot):
+    # joint_1 is continuous (limits +-inf), so only the finiteness check can reject inf there;
+    # 10**400 overflowed float() with an OverflowError before
+    r = shared_robot("kinova_gen3")
+    with pytest.raises(ValueError, match=r"fixed_joints: 'joint_1' = .* is not a finite number"):
+        RobotModel(r.urdf, r.ee_link, fixed_joints={"joint_1": value})
+
+
+def test_load_config_with_infinite_fixed_joint_fails_at_build(tmp_path, shared_robot):
+    r = shared_robot("kinova_gen3")
+    path = tmp_path / "gen3.yaml"
+    path.write_text(f"urdf: {r.urdf}\nee_link: {r.ee_link}\nfixed_joints: {{joint_1: .inf}}\n")
+    with pytest.raises(ValueError, match="not a finite number"):
+        load_config(path).build()

@@ -90,6 +90,8 @@ class RobotModel:
                     f"fixed_joints: {jn!r} is not on the path {path.root_link!r} -> {ee_link!r} as a movable joint; "
                     f"movable joints on the path: {movable}"
                 )
+            if not _is_finite_number(value):
+                raise ValueError(f"fixed_joints: {jn!r} = {value!r} is not a finite number (rad or m)")
             if not (j.lower <= float(value) <= j.upper):
                 raise ValueError(f"fixed_joints: {jn!r} = {value} is outside its limits [{j.lower}, {j.upper}]")
 
@@ -367,3 +369,13 @@ def _joint_motion(joint_type: str, axis: np.ndarray, value: float) -> np.ndarray
     k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
     T[:3, :3] = np.eye(3) + math.sin(value) * k + (1 - math.cos(value)) * (k @ k)
     return T
+
+
+def _is_finite_number(value) -> bool:
+    """True for a real number that converts to a finite float (not a bool, NaN, inf or a huge int)."""
+    if isinstance(value, bool):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except (TypeError, ValueError, OverflowError):
+        return False

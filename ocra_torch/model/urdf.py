@@ -17,6 +17,7 @@ from pytorch_kinematics.urdf_parser_py.xml_reflection import core as pk_xml_core
 
 ACTUATED_TYPES = ("revolute", "continuous", "prismatic")
 SUPPORTED_TYPES = ACTUATED_TYPES + ("fixed",)
+MAX_ORIGIN_M = 1e3  # an origin translation beyond this is corrupt data, not a robot (FK would lose all precision)
 
 
 @dataclass(frozen=True)
@@ -91,7 +92,104 @@ def parse_urdf(text: str, source: str = "<string>") -> pk_urdf.Robot:
         pk_xml_core.on_error = previous
     if not robot.links:
         raise ValueError(f"could not parse URDF {source}: it defines no <link>")
+    check_tree(robot, source)
+    check_numbers(robot, source)
     return robot
+
+
+def _duplicates(names) -> list[str]:
+    seen: set[str] = set()
+    return sorted({n for n in names if n in seen or seen.add(n)})
+
+
+def check_tree(robot: pk_urdf.Robot, source: str = "<string>") -> None:
+    """Raise ValueError unless the links and joints of ``robot`` form one tree.
+
+    Unique link and joint names, every joint between two existing links, at most one parent
+    joint per link, one root link and no cycle: what walking up from a link needs to end.
+    """
+    fix = "a URDF must be a tree: one root link, every other link the child of exactly one joint"
+    for what, names in (("link", [link.name for link in robot.links]), ("joint", [j.name for j in robot.joints])):
+        dup = _duplicates(names)
+        if dup:
+            raise ValueError(f"URDF {source}: duplicate {what} name(s) {dup}; {what} names must be unique")
+    links = {link.name for link in robot.links}
+    parents: dict[str, list[tuple[str, str]]] = {}
+    for j in robot.joints:
+        for role, name in (("parent", j.parent), ("child", j.child)):
+            if name not in links:
+                raise ValueError(
+                    f"URDF {source}: joint {j.name!r} names {role} link {name!r}, which is not defined; "
+                    "add the <link> or correct the joint"
+                )
+        parents.setdefault(j.child, []).append((j.name, j.parent))
+    several = {child: ps for child, ps in parents.items() if len(ps) > 1}
+    if several:
+        child, ps = sorted(several.items())[0]
+        described = ", ".join(f"joint {jn!r} from {parent!r}" for jn, parent in ps)
+        raise ValueError(f"URDF {source}: link {child!r} has {len(ps)} parents ({described}); {fix}")
+    roots = [link.name for link in robot.links if link.name not in parents]
+    if len(roots) > 1:
+        raise ValueError(f"URDF {source}: {len(roots)} root links {roots} (links that no joint has as child); {fix}")
+    children: dict[str, list[str]] = {}
+    for j in robot.joints:
+        children.setdefault(j.parent, []).append(j.child)
+    reached, todo = set(roots), list(roots)
+    while todo:
+        for c in children.get(todo.pop(), ()):
+            if c not in reached:
+                reached.add(c)
+                todo.append(c)
+    cycle = [link.name for link in robot.links if link.name not in reached]
+    if cycle:
+        in_cycle = sorted(j.name for j in robot.joints if j.child in cycle)
+        raise ValueError(
+            f"URDF {source}: the joints {in_cycle} form a cycle through the links {cycle} "
+            f"(no root link above them); {fix}"
+        )
+
+
+def _check_values(source: str, where: str, attr: str, values, max_abs: float = math.inf) -> None:
+    if values is None:
+        return
+    for v in values if isinstance(values, (list, tuple)) else (values,):
+        if not math.isfinite(float(v)):
+            raise ValueError(f"URDF {source}: {where} has a non-finite {attr} ({values}); give finite numbers")
+        if abs(float(v)) > max_abs:
+            raise ValueError(
+                f"URDF {source}: {where} has {attr} {values}, beyond {max_abs:g}; "
+                "that is no robot geometry (check the units and the file)"
+            )
+
+
+def check_numbers(robot: pk_urdf.Robot, source: str = "<string>") -> None:
+    """Raise ValueError naming the joint or link and the attribute for a NaN / inf origin,
+    axis, limit or mimic value, an origin translation beyond ``MAX_ORIGIN_M`` or a zero axis
+    of a moving joint."""
+    for j in robot.joints:
+        where = f"joint {j.name!r}"
+        if j.origin is not None:
+            _check_values(source, where, "origin xyz (m)", j.origin.xyz, MAX_ORIGIN_M)
+            _check_values(source, where, "origin rpy (rad)", j.origin.rpy)
+        _check_values(source, where, "axis", j.axis)
+        if j.axis is not None and j.type in ACTUATED_TYPES and not any(float(a) != 0 for a in j.axis):
+            raise ValueError(
+                f"URDF {source}: {where} ({j.type}) has a zero axis {j.axis}; give its rotation / translation axis"
+            )
+        if j.limit is not None:
+            for attr in ("lower", "upper", "velocity", "effort"):
+                _check_values(source, where, f"limit {attr}", getattr(j.limit, attr, None))
+        if j.mimic is not None:
+            _check_values(source, where, "mimic multiplier", j.mimic.multiplier)
+            _check_values(source, where, "mimic offset", j.mimic.offset)
+    for link in robot.links:
+        parts = [("inertial", link.inertial)] if link.inertial is not None else []
+        parts += [("visual", v) for v in link.visuals] + [("collision", c) for c in link.collisions]
+        for part, element in parts:
+            origin = getattr(element, "origin", None)
+            if origin is not None:
+                _check_values(source, f"link {link.name!r} ({part})", "origin xyz (m)", origin.xyz, MAX_ORIGIN_M)
+                _check_values(source, f"link {link.name!r} ({part})", "origin rpy (rad)", origin.rpy)
 
 
 def read_urdf_text(urdf: str | Path) -> tuple[str, str]:
@@ -107,9 +205,11 @@ def read_urdf_text(urdf: str | Path) -> tuple[str, str]:
 def arm_path(urdf: str | Path, ee_link: str, root_link: str | None = None) -> ArmPath:
     """Extract the root -> EE path of ``urdf`` (a file path or URDF text).
 
-    Raises ValueError naming the problem and the fix for an unknown link, an EE that is
-    not below the root, an unsupported joint type on the path, or a path with no
-    actuated joint.
+    Raises ValueError naming the problem and the fix for a URDF that is not a tree or has
+    non-finite / absurd numbers (:func:`check_tree`, :func:`check_numbers`), an unknown
+    link, an EE that is not below the root, an unsupported joint type on the path, a
+    velocity limit <= 0 on a moving path joint (a ``<limit>`` without ``velocity`` does not
+    parse; a joint without ``<limit>`` has no velocity limit), or a path with no actuated joint.
     """
     text, source = read_urdf_text(urdf)
     robot = parse_urdf(text, source)
@@ -149,17 +249,20 @@ def arm_path(urdf: str | Path, ee_link: str, root_link: str | None = None) -> Ar
             )
         axis = np.array([1.0, 0.0, 0.0] if j.axis is None else [float(a) for a in j.axis])
         if j.type != "fixed":
-            n = np.linalg.norm(axis)
-            if not n > 0:
-                raise ValueError(f"joint {j.name!r} in {source} has a zero axis")
-            axis = axis / n
+            axis = axis / np.abs(axis).max()  # scaled first, so a huge axis does not overflow the norm
+            axis = axis / np.linalg.norm(axis)
         lower, upper, velocity = -math.inf, math.inf, math.inf
         if j.limit is not None:
             if j.type in ("revolute", "prismatic"):
                 lower = float(j.limit.lower) if j.limit.lower is not None else 0.0
                 upper = float(j.limit.upper) if j.limit.upper is not None else 0.0
-            if j.limit.velocity is not None and float(j.limit.velocity) > 0:
+            if j.type in ACTUATED_TYPES and j.limit.velocity is not None:
                 velocity = float(j.limit.velocity)
+                if not velocity > 0:
+                    raise ValueError(
+                        f"joint {j.name!r} on the path to {ee_link!r} in {source} has limit velocity={velocity:g}; "
+                        "the velocity limit must be > 0 (rad/s or m/s): give the joint's real top speed"
+                    )
         if lower > upper:
             raise ValueError(f"joint {j.name!r} in {source} has lower limit {lower} > upper {upper}")
         mimic = _mimic(j)

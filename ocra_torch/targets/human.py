@@ -6,6 +6,7 @@ orientation is a unit quaternion (x, y, z, w). Every field has shape ``(*batch, 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -21,23 +22,73 @@ PACKED_SLICES = {"p_shoulder_m": slice(0, 3), "p_elbow_m": slice(3, 6), "p_hand_
 PACKED_SIZE = 13
 
 
-def packed_problems(x: np.ndarray) -> list[tuple[str, np.ndarray]]:
-    """(description, bool mask ``(*b,)``) per kind of problem, for packed frames ``x`` ``(*b, 13)``."""
+@dataclass(frozen=True)
+class ArmPlausibility:
+    """Limits beyond which an arm frame is corrupt data, not an arm (such frames are invalid).
+
+    The same limits serve the raw human input (BVH, bags, tables, the camera) and the targets
+    fed to the retargeter at robot scale, so they bound both:
+
+    * ``min_segment_m``: shoulder-elbow and elbow-hand shorter than this have no direction.
+    * ``max_segment_m`` (1.5 m): human upper arms and forearms are 0.2-0.45 m (0.243 / 0.223 m
+      in the shared Bandai clips); robot-scale targets are the robot's own segments (so101
+      about 0.11 m, rx200 0.2 m, panda 0.32-0.38 m, ur5 0.39-0.43 m, the largest cobots such
+      as the UR20 0.73-0.86 m). Nothing real reaches 1.5 m; a hand 10 m from the elbow, a
+      file in millimetres read as metres or a tracking glitch does.
+    * ``max_abs_position_m`` (1 km): any coordinate beyond it. Capture volumes, camera ranges
+      and robot frames are tens of metres at most; 1 km is far below where float64 loses
+      millimetres or squared distances overflow, so 1e300 positions are caught before they
+      are solved as directions.
+
+    Raise ``max_segment_m`` for a robot whose segments exceed 1.5 m.
+    """
+
+    min_segment_m: float = MIN_SEGMENT_M
+    max_segment_m: float = 1.5
+    max_abs_position_m: float = 1e3
+
+    def __post_init__(self) -> None:
+        values = (self.min_segment_m, self.max_segment_m, self.max_abs_position_m)
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in values):
+            raise ValueError(f"ArmPlausibility limits must be finite numbers (m), got {values}")
+        if not (0 < self.min_segment_m < self.max_segment_m and self.max_abs_position_m > 0):
+            raise ValueError(
+                "ArmPlausibility needs 0 < min_segment_m < max_segment_m and max_abs_position_m > 0, got "
+                f"{self.min_segment_m}, {self.max_segment_m}, {self.max_abs_position_m}"
+            )
+
+
+DEFAULT_PLAUSIBILITY = ArmPlausibility()
+
+
+def packed_problems(x: np.ndarray, plausible: ArmPlausibility = DEFAULT_PLAUSIBILITY) -> list[tuple[str, np.ndarray]]:
+    """(description, bool mask ``(*b,)``) per kind of problem, for packed frames ``x`` ``(*b, 13)``.
+
+    A frame with any problem cannot be retargeted: a non-finite value, a segment shorter or
+    longer than ``plausible`` allows, a position beyond ``plausible.max_abs_position_m``, a
+    zero or unnormalised hand quaternion.
+    """
     qt = x[..., PACKED_SLICES["quat_hand_xyzw"]]
-    # squared lengths against squared limits; NaN compares False, so a NaN frame is reported
-    # once, as non-finite (few numpy calls: this runs on every live frame)
+    # squared lengths against squared limits; NaN compares False, and the new range checks
+    # skip non-finite frames, so a NaN / inf frame is reported once, as non-finite
+    # (few numpy calls: this runs on every live frame)
     with np.errstate(invalid="ignore", over="ignore"):
-        nonfinite = ~np.isfinite(x).all(-1)
+        finite = np.isfinite(x).all(-1)
         seg = x[..., 3:9] - x[..., 0:6]  # (elbow - shoulder, hand - elbow)
         seg2 = seg * seg
         upper2 = seg2[..., 0:3].sum(-1)
         fore2 = seg2[..., 3:6].sum(-1)
         qn2 = (qt * qt).sum(-1)
-    m2 = MIN_SEGMENT_M**2
+        far = np.abs(x[..., 0:9]).max(-1) > plausible.max_abs_position_m
+    lo, hi = plausible.min_segment_m, plausible.max_segment_m
     return [
-        ("a non-finite (NaN or inf) value", nonfinite),
-        (f"a zero-length upper arm (shoulder-elbow < {MIN_SEGMENT_M} m)", upper2 < m2),
-        (f"a zero-length forearm (elbow-hand < {MIN_SEGMENT_M} m)", fore2 < m2),
+        ("a non-finite (NaN or inf) value", ~finite),
+        (f"a position more than {plausible.max_abs_position_m:g} m from the origin", far & finite),
+        (f"a zero-length upper arm (shoulder-elbow < {lo:g} m)", upper2 < lo * lo),
+        (f"a zero-length forearm (elbow-hand < {lo:g} m)", fore2 < lo * lo),
+        # an inf coordinate is also "far", so ~far leaves non-finite frames to the first entry
+        (f"an implausibly long upper arm (shoulder-elbow > {hi:g} m; positions must be metres)", (upper2 > hi * hi) & ~far),
+        (f"an implausibly long forearm (elbow-hand > {hi:g} m; positions must be metres)", (fore2 > hi * hi) & ~far),
         ("a zero hand quaternion", qn2 < 1e-18),
         (f"an unnormalised hand quaternion (|norm - 1| > {QUAT_NORM_TOL})",
          ((qn2 > (1 + QUAT_NORM_TOL) ** 2) | (qn2 < (1 - QUAT_NORM_TOL) ** 2)) & (qn2 >= 1e-18)),
@@ -129,21 +180,24 @@ class HumanFrames:
             return np.concatenate([a.numpy() for a in fields], axis=-1)
         return torch.cat([a.detach().to("cpu", torch.float64) for a in fields], dim=-1).numpy()
 
-    def problems(self) -> list[tuple[str, torch.Tensor]]:
-        """(description, per-frame bool mask of frames with that problem), for each kind of problem."""
+    def problems(self, plausible: ArmPlausibility = DEFAULT_PLAUSIBILITY) -> list[tuple[str, torch.Tensor]]:
+        """(description, per-frame bool mask of frames with that problem), for each kind of problem
+        (:func:`packed_problems`, with the limits ``plausible``)."""
         dev = self.p_hand_m.device
-        return [(what, torch.from_numpy(np.asarray(mask)).to(dev)) for what, mask in packed_problems(self.packed())]
+        return [
+            (what, torch.from_numpy(np.asarray(mask)).to(dev)) for what, mask in packed_problems(self.packed(), plausible)
+        ]
 
-    def valid_mask(self) -> torch.Tensor:
+    def valid_mask(self, plausible: ArmPlausibility = DEFAULT_PLAUSIBILITY) -> torch.Tensor:
         """``(*batch,)`` bool: True where the frame can be retargeted."""
         bad = torch.zeros(self.batch_shape, dtype=torch.bool, device=self.p_hand_m.device)
-        for _, mask in self.problems():
+        for _, mask in self.problems(plausible):
             bad |= mask
         return ~bad
 
-    def check(self) -> None:
+    def check(self, plausible: ArmPlausibility = DEFAULT_PLAUSIBILITY) -> None:
         """Raise ValueError naming the first problem and the first frame that has it."""
-        for what, mask in self.problems():
+        for what, mask in self.problems(plausible):
             if bool(mask.any()):
                 where = "" if mask.dim() == 0 else f" at frame {tuple(int(i) for i in mask.nonzero()[0])}"
                 n = int(mask.sum())
