@@ -9,6 +9,13 @@ Every file is written atomically (temporary file, then rename), and the summary,
 lists the other files with the input's fingerprint and the settings, is written after all
 of them: a run killed at any moment leaves either a complete set or no summary, and the
 next run redoes exactly the inputs without a valid summary.
+
+Each folder belongs to one input: its manifest ``OUT/<name>/ocra_input.json`` (written when
+the folder is claimed, before anything else) holds the input's resolved path, size, mtime
+and, once read, its content hash. :func:`assign_folders` picks every input's folder by it:
+the folder that names this input, else a fresh ``<stem>``, ``<stem>_2``, ... that no other
+input owns; a folder that belongs to another input (or to nothing this project wrote) is
+never written into.
 """
 
 from __future__ import annotations
@@ -17,6 +24,7 @@ import hashlib
 import json
 import math
 import os
+import re
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -26,6 +34,8 @@ from ..io.atomic import atomic_write_text
 from ..io.trajectory import write_csv, write_npz
 
 SUMMARY_VERSION = 1
+MANIFEST = "ocra_input.json"
+MANIFEST_VERSION = 1
 
 
 @dataclass(frozen=True)
@@ -57,15 +67,168 @@ def settings_digest(settings: dict) -> str:
     return hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
+def output_stem(path: str | Path) -> str:
+    p = Path(path)
+    return p.name if p.is_dir() else p.stem
+
+
 def output_name(path: str | Path, taken: set[str]) -> str:
     """A folder name for an input: its stem, made unique among ``taken``."""
-    p = Path(path)
-    stem = p.name if p.is_dir() else p.stem
+    stem = output_stem(path)
     name, k = stem, 2
     while name in taken:
         name, k = f"{stem}_{k}", k + 1
     taken.add(name)
     return name
+
+
+# ---------------------------------------------------------------- which folder is whose
+
+
+def input_identity(path: str | Path) -> dict:
+    """The identity a folder's manifest records: resolved path, size in bytes, newest mtime."""
+    p = Path(path).resolve()
+    files = sorted(f for f in p.rglob("*") if f.is_file()) if p.is_dir() else [p]
+    stats = [f.stat() for f in files]
+    return {
+        "input": str(p),
+        "bytes": sum(st.st_size for st in stats),
+        "mtime_ns": max((st.st_mtime_ns for st in stats), default=0),
+    }
+
+
+def read_manifest(folder: Path) -> dict | None:
+    try:
+        m = json.loads((folder / MANIFEST).read_text())
+    except (OSError, ValueError):
+        return None
+    return m if isinstance(m, dict) and isinstance(m.get("input"), str) else None
+
+
+def write_manifest(folder: Path, identity: dict, fp: dict | None = None) -> None:
+    m = dict(identity, manifest_version=MANIFEST_VERSION)
+    if fp is not None:
+        m["sha256"] = fp["sha256"]
+    atomic_write_text(folder / MANIFEST, json.dumps(m, indent=2, sort_keys=True))
+
+
+def _legacy_summary(folder: Path) -> dict | None:
+    """The summary of a folder written before manifests existed."""
+    try:
+        s = json.loads(summary_path(folder.parent, folder.name).read_text())
+    except (OSError, ValueError):
+        return None
+    return s if isinstance(s, dict) and isinstance(s.get("input"), str) else None
+
+
+def folder_owner(folder: Path) -> str | None:
+    """The resolved input path a folder belongs to (manifest, else an older run's summary)."""
+    m = read_manifest(folder)
+    if m is not None:
+        return m["input"]
+    s = _legacy_summary(folder)
+    return None if s is None else str(Path(s["input"]).resolve())
+
+
+class FolderTaken(ValueError):
+    """An output folder that belongs to another input."""
+
+
+_NUMBERED = re.compile(r"^(?P<stem>.+)_(?P<k>\d+)$")
+
+
+def folder_index(out_dir: Path) -> dict[str, list[tuple[int, str]]]:
+    """The folders of ``out_dir`` by the stem they could be named after: ``clip`` and
+    ``clip_2`` under ``clip`` (``clip_2`` also under ``clip_2``). Listed once per run."""
+    index: dict[str, list[tuple[int, str]]] = {}
+    try:
+        entries = [e for e in out_dir.iterdir() if e.is_dir() and not e.is_symlink()]
+    except FileNotFoundError:
+        return index
+    for e in entries:
+        index.setdefault(e.name, []).append((1, e.name))
+        m = _NUMBERED.match(e.name)
+        if m:
+            index.setdefault(m["stem"], []).append((int(m["k"]), e.name))
+    return index
+
+
+def _candidates(index: dict, stem: str) -> list[str]:
+    """Existing folder names ``stem`` or ``stem_N``, in order of N."""
+    return [n for _, n in sorted(index.get(stem, ()))]
+
+
+def _moved_here(folder: Path, ident: dict, path: Path) -> bool:
+    """A folder whose input is gone from its recorded path and had this input's content."""
+    m = read_manifest(folder)
+    if m is not None:
+        if Path(m["input"]).exists() or m.get("bytes") != ident["bytes"] or "sha256" not in m:
+            return False
+        return m["sha256"] == fingerprint(path)["sha256"]
+    s = _legacy_summary(folder)
+    if s is None or Path(s["input"]).exists():
+        return False
+    fp = s.get("input_fingerprint") or {}
+    return fp.get("bytes") == ident["bytes"] and fp == fingerprint(path)
+
+
+def _is_free(folder: Path) -> bool:
+    """No such folder yet, or an empty one (it holds nobody's results)."""
+    if not folder.exists() and not folder.is_symlink():
+        return True
+    return folder.is_dir() and not folder.is_symlink() and not any(folder.iterdir())
+
+
+def plan_folder(out_dir: Path, path: str | Path, taken: set[str], index: dict | None = None) -> tuple[str, bool]:
+    """The name of ``path``'s output folder in ``out_dir`` and whether to adopt it.
+
+    In order: a folder whose manifest names this input; one that an older run (a summary,
+    no manifest) wrote for it, or whose input moved away with the same content (adopt: its
+    manifest is rewritten for this input); else the first free ``<stem>``, ``<stem>_2``, ...
+    Names in ``taken`` (this run's) are passed over and the chosen one is added. Reads only;
+    ``index`` is :func:`folder_index` of ``out_dir`` (listed here when not given)."""
+    p = Path(path)
+    me = str(p.resolve())
+    stem = output_stem(p)
+    index = folder_index(out_dir) if index is None else index
+    names = [n for n in _candidates(index, stem) if n not in taken]
+    manifests = {n: read_manifest(out_dir / n) for n in names}
+    choice = next(((n, False) for n in names if manifests[n] is not None and manifests[n]["input"] == me), None)
+    if choice is None:
+        choice = next(((n, True) for n in names if manifests[n] is None and folder_owner(out_dir / n) == me), None)
+    if choice is None:
+        ident = input_identity(p)
+        choice = next(((n, True) for n in names if _moved_here(out_dir / n, ident, p)), None)
+    k = 1
+    while choice is None:
+        name = stem if k == 1 else f"{stem}_{k}"
+        k += 1
+        if name not in taken and _is_free(out_dir / name):
+            choice = (name, False)
+    taken.add(choice[0])
+    return choice
+
+
+def check_folder(folder: Path, path: str | Path, adopt: bool = False) -> None:
+    """Raise FolderTaken unless ``folder`` may hold ``path``'s results: it is free, its
+    manifest names ``path``, or ``adopt`` (see :func:`plan_folder`)."""
+    if adopt or _is_free(folder):
+        return
+    m = read_manifest(folder)
+    if m is not None and m["input"] == str(Path(path).resolve()):
+        return
+    who = f"it belongs to {m['input']}" if m is not None else f"it has no {MANIFEST} naming this input"
+    raise FolderTaken(f"{folder}: output folder of another input ({who}); nothing was written there")
+
+
+def claim_folder(folder: Path, path: str | Path, fp: dict, adopt: bool = False) -> None:
+    """Create ``folder`` if needed and record ``path`` (identity and content hash) as its input."""
+    check_folder(folder, path, adopt)
+    folder.mkdir(parents=True, exist_ok=True)
+    ident = input_identity(path)
+    m = read_manifest(folder)
+    if m is None or any(m.get(k) != v for k, v in ident.items()) or m.get("sha256") != fp["sha256"]:
+        write_manifest(folder, ident, fp)
 
 
 def summary_path(out_dir: Path, name: str) -> Path:

@@ -70,10 +70,12 @@ class RetargetConfig:
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
-        if self.chunk_frames < 1 or self.overlap_frames < 0:
-            raise ValueError("chunk_frames must be >= 1 and overlap_frames >= 0")
+        if self.chunk_frames < 1:
+            raise ValueError(f"chunk_frames (--chunk) must be an integer >= 1, got {self.chunk_frames}")
+        if self.overlap_frames < 0:
+            raise ValueError(f"overlap_frames must be an integer >= 0, got {self.overlap_frames}")
         if self.sweeps < 0:
-            raise ValueError(f"sweeps must be >= 0, got {self.sweeps}")
+            raise ValueError(f"sweeps (--sweeps) must be an integer >= 0, got {self.sweeps}")
 
 
 @dataclass(frozen=True)

@@ -6,6 +6,12 @@ write its outputs (:mod:`.outputs`). Tasks run one after another, in ``jobs`` lo
 processes, or on a Ray cluster (``ray_address``; every worker must see the same ``out``
 folder, e.g. a shared file system). An input whose outputs are complete for the same
 content and settings is skipped; a failing input is reported and the others go on.
+
+Before any solve the output folder is created and probed for writing, the device is
+checked, and every input gets its own folder (:func:`~.outputs.plan_folder`: a folder that
+belongs to another input is never written). A clip without a single usable frame fails.
+Whatever a worker raises, the input is marked failed with the exception's message (its
+traceback only with ``debug``); a full disk is reported as "No space left on device".
 """
 
 from __future__ import annotations
@@ -13,6 +19,7 @@ from __future__ import annotations
 import glob as globlib
 import json
 import os
+import tempfile
 import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -22,14 +29,31 @@ from pathlib import Path
 
 import torch
 
-from ..io.atomic import atomic_write_text
+from ..io.atomic import atomic_write_text, remove_stale_temps, temp_prefix
 from ..config import from_dict, load_yaml
-from .inputs import VIDEO_SUFFIXES, InputConfig, input_kind, load_clip
-from .outputs import OutputConfig, clip_summary, fingerprint, is_complete, output_name, settings_digest, write_outputs
+from ..device import check_device
+from .inputs import VIDEO_SUFFIXES, InputConfig, MotionClip, input_kind, load_clip
+from .outputs import (
+    OutputConfig,
+    check_folder,
+    claim_folder,
+    clip_summary,
+    fingerprint,
+    folder_index,
+    is_complete,
+    plan_folder,
+    settings_digest,
+    write_outputs,
+)
 from .retarget import RetargetConfig, retarget_clip
 
 SUFFIXES = (".bvh", ".csv", ".npz", ".mcap", ".db3") + VIDEO_SUFFIXES
 RUN_SUMMARY = "run_summary"
+WRITE_PROBE = ".ocra_write_probe"
+
+
+class NoUsableFrames(ValueError):
+    """A clip in which not one frame can be retargeted."""
 
 
 @dataclass(frozen=True)
@@ -47,6 +71,15 @@ class OfflineConfig:
     threads_per_job: int | None = None  # torch threads per worker (default: cores / jobs)
     ray_address: str | None = None  # 'local' starts a local Ray instance
     force: bool = False  # redo inputs whose outputs are complete
+    debug: bool = False  # keep the traceback of each failed input
+
+    def __post_init__(self) -> None:
+        if self.jobs < 1:
+            raise ValueError(f"jobs (--jobs) must be an integer >= 1, got {self.jobs}")
+        if self.threads_per_job is not None and self.threads_per_job < 1:
+            raise ValueError(f"threads_per_job must be an integer >= 1 or null, got {self.threads_per_job}")
+        if self.dtype not in ("float64", "float32"):
+            raise ValueError(f"dtype must be 'float64' or 'float32', got {self.dtype!r}")
 
 
 def load_offline_config(path: str | Path | None, **overrides) -> OfflineConfig:
@@ -93,6 +126,7 @@ class Task:
     name: str
     out_dir: str
     cfg: OfflineConfig
+    adopt: bool = False  # the folder is this input's by an older run's summary or a moved input (outputs.plan_folder)
 
 
 @dataclass
@@ -103,6 +137,7 @@ class TaskResult:
     summary: dict = field(default_factory=dict)
     error: str = ""
     frames: int = 0
+    traceback: str = ""  # with debug only
 
 
 _MODELS: dict = {}
@@ -124,34 +159,57 @@ def _settings(cfg: OfflineConfig) -> dict:
     from .. import __version__
 
     d = asdict(cfg)
-    for k in ("jobs", "threads_per_job", "ray_address", "force", "device"):
+    for k in ("jobs", "threads_per_job", "ray_address", "force", "device", "debug"):
         d.pop(k)
     d["version"] = __version__
     return d
+
+
+def check_usable(clip: MotionClip) -> None:
+    """Raise NoUsableFrames when not one frame of ``clip`` can be retargeted, saying why."""
+    T = clip.n_frames
+    if T == 0:
+        raise NoUsableFrames(f"{clip.path}: no usable frame: the clip has 0 frames; nothing to retarget")
+    if bool(clip.frames.valid_mask().any()):
+        return
+    why = [f"{int(mask.sum())} with {what}" for what, mask in clip.frames.problems() if bool(mask.any())]
+    why += list(clip.notes)
+    raise NoUsableFrames(f"{clip.path}: no usable frame: all {T} frames are unusable ({'; '.join(why)}); nothing to retarget")
+
+
+def _failure(task: Task, exc: BaseException, debug: bool) -> TaskResult:
+    text = str(exc).strip() or "(no message)"
+    tb = "".join(traceback.format_exception(exc)) if debug else ""
+    return TaskResult(task.path, task.name, "failed", error=f"{type(exc).__name__}: {text}", traceback=tb)
 
 
 def run_task(task: Task, progress=lambda n: None) -> TaskResult:
     """Read, retarget and write one input. Never raises: failures come back as results."""
     cfg = task.cfg
     out_dir = Path(task.out_dir)
+    folder = out_dir / task.name
     try:
+        check_folder(folder, task.path, task.adopt)  # never touch another input's folder
+        remove_stale_temps(folder)  # left by a killed writer of this input
         fp = fingerprint(task.path)
         digest = settings_digest(_settings(cfg))
         if not cfg.force and is_complete(out_dir, task.name, fp, digest):
+            claim_folder(folder, task.path, fp, task.adopt)
             return TaskResult(task.path, task.name, "skipped")
         model, rcfg = _model(cfg)
         loss = rcfg.loss if cfg.loss_kind is None else replace(rcfg.loss, kind=cfg.loss_kind)
         clip = load_clip(task.path, cfg.input)
+        check_usable(clip)
         result = retarget_clip(model, clip.t_s, clip.frames, loss, cfg.retarget, progress)
+        if not result.trajectory.valid.any():
+            raise NoUsableFrames(f"{task.path}: no frame could be solved ({clip.n_frames} frames); nothing written")
         summary = clip_summary(result, clip, model.name, cfg.retarget.mode)
         summary.update(input_fingerprint=fp, settings_digest=digest, settings=_settings(cfg))
+        claim_folder(folder, task.path, fp, task.adopt)
         summary = write_outputs(out_dir, task.name, model, clip, result, cfg.outputs, summary)
         return TaskResult(task.path, task.name, "done", summary, frames=summary["frames"])
-    except Exception as exc:  # a corrupt input must not stop the run
-        msg = f"{type(exc).__name__}: {exc}"
-        if not isinstance(exc, (ValueError, FileNotFoundError, OSError)):
-            msg += "\n" + traceback.format_exc(limit=4)
-        return TaskResult(task.path, task.name, "failed", error=msg)
+    except Exception as exc:  # whatever an input does, the run goes on
+        return _failure(task, exc, cfg.debug)
 
 
 def _init_worker(threads: int) -> None:
@@ -171,9 +229,13 @@ def _run_local(tasks: list[Task], cfg: OfflineConfig, bar) -> list[TaskResult]:
     threads = cfg.threads_per_job or max(1, (os.cpu_count() or 1) // cfg.jobs)
     results = []
     with ProcessPoolExecutor(cfg.jobs, mp_context=get_context("spawn"), initializer=_init_worker, initargs=(threads,)) as ex:
-        futures = [ex.submit(run_task, t) for t in tasks]
+        futures = {ex.submit(run_task, t): t for t in tasks}
         for f in as_completed(futures):
-            r = f.result()
+            try:
+                r = f.result()
+            except Exception as exc:  # the worker process died (killed, out of memory, a crash)
+                r = _failure(futures[f], exc, cfg.debug)
+                r.error = f"worker process failed: {r.error}"
             bar.update(r.frames)
             bar.set_postfix_str(f"{len(results) + 1}/{len(tasks)} files")
             results.append(r)
@@ -196,11 +258,16 @@ def _run_ray(tasks: list[Task], cfg: OfflineConfig, bar) -> list[TaskResult]:
         started = True
     try:
         remote = ray.remote(num_cpus=1)(run_task)
-        pending = [remote.remote(t) for t in tasks]
+        by_ref = {remote.remote(t): t for t in tasks}
+        pending = list(by_ref)
         results = []
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
-            r = ray.get(done[0])
+            try:
+                r = ray.get(done[0])
+            except Exception as exc:  # the worker died or the task could not run
+                r = _failure(by_ref[done[0]], exc, cfg.debug)
+                r.error = f"worker failed: {r.error}"
             bar.update(r.frames)
             results.append(r)
         return results
@@ -224,8 +291,58 @@ def format_table(results: list[TaskResult]) -> str:
                 f"{f(ee, '9.2f')} {s['velocity_violations']:6d} {f(s['frames_per_s'], '9.1f')}"
             )
         else:
-            lines.append(f"{name:32s} {r.status:7s} {r.error.splitlines()[0][:80] if r.error else ''}")
+            lines.append(f"{name:32s} {r.status:7s} {_short_error(r)}")
     return "\n".join(lines)
+
+
+def _short_error(r: TaskResult, width: int = 120) -> str:
+    """The first line of a failure, without the input's path (the row names the input)."""
+    if not r.error:
+        return ""
+    line = r.error.splitlines()[0]
+    for prefix in (f"{r.path}: ", f"{r.path}:"):
+        line = line.replace(prefix, "", 1)
+    return line if len(line) <= width else line[: width - 3] + "..."
+
+
+def check_out_dir(out: Path) -> None:
+    """Create the output folder and prove it writable, or raise ValueError saying why."""
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: exists and is not a folder; give a folder (it is created if missing)")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"--out {out}: cannot create the output folder ({exc.strerror or exc})") from None
+    remove_stale_temps(out, targets={WRITE_PROBE, f"{RUN_SUMMARY}.json", f"{RUN_SUMMARY}.md"})
+    try:
+        fd, probe = tempfile.mkstemp(prefix=temp_prefix(out / WRITE_PROBE), suffix=".tmp", dir=out)
+        try:
+            os.write(fd, b"ocra")
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+            os.unlink(probe)
+    except OSError as exc:
+        raise ValueError(f"--out {out}: cannot write into the output folder ({exc.strerror or exc})") from None
+
+
+def plan_tasks(paths: list[Path], out: Path, cfg: OfflineConfig) -> list[Task]:
+    """One task per input, each with the output folder that is (or will be) its own."""
+    taken: set[str] = set()
+    index = folder_index(out)
+    tasks = []
+    for p in paths:
+        name, adopt = plan_folder(out, p, taken, index)
+        tasks.append(Task(str(p), name, str(out), cfg, adopt))
+    return tasks
+
+
+def _write_run_summary(out: Path, run: dict, table: str, footer: str) -> None:
+    try:
+        atomic_write_text(out / f"{RUN_SUMMARY}.json", json.dumps(run, indent=2, default=str))
+        atomic_write_text(out / f"{RUN_SUMMARY}.md", f"```\n{table}\n```\n\n{footer}\n")
+    except OSError as exc:
+        raise ValueError(f"{out}: the run summary could not be written ({exc.strerror or exc}); the table above is the run's") from None
 
 
 def run_batch(specs: list[str], out_dir: str | Path, cfg: OfflineConfig = OfflineConfig(), echo=print,
@@ -239,8 +356,10 @@ def run_batch(specs: list[str], out_dir: str | Path, cfg: OfflineConfig = Offlin
         raise FileNotFoundError(f"no supported inputs in {' '.join(specs)} (looked for {', '.join(SUFFIXES)} and bag folders)")
     for p in paths:
         input_kind(p)  # unknown kinds fail here, before any work
-    taken: set[str] = set()
-    tasks = [Task(str(p), output_name(p, taken), str(out), cfg) for p in paths]
+    if not cfg.ray_address:  # a cluster's workers may have devices this machine lacks
+        check_device(cfg.device)
+    check_out_dir(out)
+    tasks = plan_tasks(paths, out, cfg)
     t0 = time.perf_counter()
     with tqdm(unit="frame", desc="ocra retarget", disable=not show_progress, dynamic_ncols=True) as bar:
         results = _run_ray(tasks, cfg, bar) if cfg.ray_address else _run_local(tasks, cfg, bar)
@@ -253,13 +372,13 @@ def run_batch(specs: list[str], out_dir: str | Path, cfg: OfflineConfig = Offlin
     footer = f"{n['done']} done, {n['skipped']} skipped (complete), {n['failed']} failed; {frames} frames in {wall:.1f} s"
     if frames:
         footer += f" ({frames / wall:.1f} frames/s)"
-    out.mkdir(parents=True, exist_ok=True)
     run = {"wall_time_s": wall, "frames": frames, "counts": n, "results": [asdict(r) for r in results]}
-    atomic_write_text(out / f"{RUN_SUMMARY}.json", json.dumps(run, indent=2, default=str))
-    atomic_write_text(out / f"{RUN_SUMMARY}.md", f"```\n{table}\n```\n\n{footer}\n")
     echo(table)
     echo(footer)
     for r in results:
         if r.status == "failed":
             echo(f"FAILED {r.path}: {r.error}")
+            if r.traceback:
+                echo(r.traceback.rstrip())
+    _write_run_summary(out, run, table, footer)
     return results

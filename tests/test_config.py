@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import typing
 from dataclasses import dataclass
 
 import pytest
 
-from ocra_torch.config import from_dict, load_yaml, to_dict
+from ocra_torch.config import ConfigError, from_dict, load_yaml, to_dict
 from ocra_torch.loss.terms import LOSS_KINDS, LossConfig
 from ocra_torch.robots import RobotConfig
 
@@ -200,3 +201,88 @@ def test_loss_config_bad_weight(weight, value):
 def test_loss_config_bad_softmin(field, value):
     with pytest.raises(ValueError, match=field):
         LossConfig(**{field: value})
+
+
+# ------------------------------------------------------------------ value types (issue 14)
+
+
+@dataclass(frozen=True)
+class Typed:
+    n: int = 1
+    x: float = 1.0
+    flag: bool = False
+    name: str = "a"
+    mode: typing.Literal["fast", "slow"] = "fast"
+    maybe_n: int | None = None
+    pair: tuple[int, str] = (1, "a")
+    many: tuple[float, ...] = ()
+    table: typing.Mapping[str, float] = dataclasses.field(default_factory=dict)
+
+
+@pytest.mark.parametrize(
+    "key, value, expected",
+    [
+        ("n", "lots", "expected int, got str 'lots'"),
+        ("n", True, "expected int, got bool True"),
+        ("n", 1.5, "expected int, got float 1.5"),
+        ("x", "fast", "expected float, got str 'fast'"),
+        ("x", False, "expected float, got bool False"),
+        ("flag", "yes", "expected bool, got str 'yes'"),
+        ("flag", 1, "expected bool, got int 1"),
+        ("name", 5, "expected str, got int 5"),
+        ("mode", "medium", "expected one of 'fast', 'slow', got str 'medium'"),
+        ("maybe_n", "x", "expected int or None, got str 'x'"),
+        ("pair", [1, 2], r"\[1\]: expected str, got int 2"),
+        ("pair", [1], "expected a list of 2 values"),
+        ("many", 3.0, "expected a list of float, got float 3.0"),
+        ("many", [1.0, "b"], r"\[1\]: expected float, got str 'b'"),
+        ("table", {"j": "up"}, r"\.j: expected float, got str 'up'"),
+        ("table", [1], "expected a mapping of str to float"),
+    ],
+)
+def test_from_dict_checks_every_value_against_its_type(key, value, expected):
+    with pytest.raises(ConfigError, match=rf"^cfg\.yaml\.{key}.*{expected}") as info:
+        from_dict(Typed, {key: value}, where="cfg.yaml")
+    assert isinstance(info.value, ValueError)  # the CLI reports ValueErrors as one line
+    assert "\n" not in str(info.value)
+
+
+def test_from_dict_accepts_values_of_the_right_type():
+    t = from_dict(Typed, {"n": 3, "x": 2, "flag": True, "mode": "slow", "maybe_n": None, "pair": [2, "b"],
+                          "many": [1, 2.5], "table": {"j": 0}})
+    assert (t.n, t.x, t.flag, t.mode, t.maybe_n, t.pair, t.many, dict(t.table)) == (
+        3, 2, True, "slow", None, (2, "b"), (1, 2.5), {"j": 0})
+    # YAML 1.1 reads 1e-10 (no dot) as a string; for a float field it is the number it looks like.
+    assert from_dict(Typed, {"x": "1e-10"}).x == 1e-10
+
+
+def test_offline_config_yaml_value_errors_name_the_key(tmp_path):
+    from ocra_torch.offline.runner import load_offline_config
+
+    p = tmp_path / "cfg.yaml"
+    p.write_text("retarget:\n  chunk_frames: lots\n")
+    with pytest.raises(ConfigError, match=r"cfg\.yaml\.retarget\.chunk_frames: expected int, got str 'lots'"):
+        load_offline_config(p)
+    p.write_text("retarget:\n  chunk_frames: 0\n")
+    with pytest.raises(ValueError, match=r"cfg\.yaml\.retarget: chunk_frames \(--chunk\) must be an integer >= 1, got 0"):
+        load_offline_config(p)
+    p.write_text("jobs: 0\n")
+    with pytest.raises(ValueError, match=r"jobs \(--jobs\) must be an integer >= 1, got 0"):
+        load_offline_config(p)
+    p.write_text("retarget: {sweeps: -2}\n")
+    with pytest.raises(ValueError, match=r"sweeps \(--sweeps\) must be an integer >= 0, got -2"):
+        load_offline_config(p)
+    p.write_text("retarget: {multistart: {num_starts: 0}}\n")
+    with pytest.raises(ValueError, match=r"retarget\.multistart: num_starts"):
+        load_offline_config(p)
+    p.write_text("outputs: {rrd: maybe}\n")
+    with pytest.raises(ConfigError, match=r"outputs\.rrd: expected bool, got str 'maybe'"):
+        load_offline_config(p)
+
+
+def test_every_shipped_robot_yaml_still_loads():
+    from ocra_torch.robots import builtin_robots, load_config
+
+    for name, path in builtin_robots().items():
+        cfg = load_config(name)
+        assert isinstance(cfg, RobotConfig) and cfg.ee_link, path

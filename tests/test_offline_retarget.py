@@ -125,7 +125,7 @@ def test_multistart_sweeps_carry_solutions_along_the_clip(rx200):
     swept = retarget_clip(rx200, t, tgt, LossConfig(), replace(weak, sweeps=3))
     assert (swept.trajectory.loss <= plain.trajectory.loss + 1e-15).all()
     assert np.median(plain.trajectory.ee_error_m) > 1e-3 > np.median(swept.trajectory.ee_error_m) * 100
-    with pytest.raises(ValueError, match="sweeps must be >= 0"):
+    with pytest.raises(ValueError, match=r"sweeps \(--sweeps\) must be an integer >= 0, got -1"):
         RetargetConfig(sweeps=-1)
     with pytest.raises(ValueError, match="native CPU kernels"):
         retarget_clip(rx200.to(torch.float32), t, tgt, LossConfig(), replace(weak, sweeps=2))
