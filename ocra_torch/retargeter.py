@@ -19,10 +19,11 @@ import numpy as np
 import torch
 
 from . import native
-from .targets.human import PACKED_SLICES, HumanFrames, packed_problems
+from .targets.human import DEFAULT_PLAUSIBILITY, PACKED_SLICES, ArmPlausibility, HumanFrames, packed_problems
 from .loss.terms import LossConfig
 from .targets.normalize import reach_limit_m
 from .loss.objective import fk_targets, ocra_loss
+from .model.branches import nearest_equivalent, periodic_mask
 from .model.robot import RobotModel
 from .solvers.lbfgs import LbfgsConfig, lbfgs_multistart
 from .solvers.lbfgs_warm import WARM_LBFGS, WarmLbfgs
@@ -51,6 +52,8 @@ class RetargeterConfig:
     # A hand beyond margin * the robot's reach is not sent to the solver. 5 % slack: arms whose
     # offsets keep them from straightening fully (UR5) still take a straight human arm.
     reach_margin: float = 1.05
+    # a frame with a segment or position beyond these limits is corrupt data: no command
+    plausibility: ArmPlausibility = DEFAULT_PLAUSIBILITY
 
     def __post_init__(self) -> None:
         if self.warm_solver not in WARM_SOLVERS:
@@ -116,6 +119,7 @@ class Retargeter:
         self._native = native.objective_for(self._model64, loss).single() if native.available() else None
         self._v_max = self._model64.velocity_np.copy()
         self._lo, self._hi = self._model64.lower_np, self._model64.upper_np
+        self._periodic = periodic_mask(self._model64)
         self._q_initial = None if q_initial_rad is None else self._clip(np.asarray(q_initial_rad, dtype=np.float64))
         self.reset()
 
@@ -190,7 +194,7 @@ class Retargeter:
         if target.batch_shape != torch.Size([]):
             raise ValueError(f"Retargeter.solve takes one frame; got batch shape {tuple(target.batch_shape)}")
         tgt = target.packed()  # (13,) float64: the checks and the native kernel read this
-        problems = [what for what, mask in packed_problems(tgt) if mask]
+        problems = [what for what, mask in packed_problems(tgt, self.cfg.plausibility) if mask]
         if problems:
             return self._fail(f"invalid input: {problems[0]}", t0)
         dist = float(np.linalg.norm(tgt[PACKED_SLICES["p_hand_m"]] - self._p_shoulder0))
@@ -205,7 +209,8 @@ class Retargeter:
         try:  # a solver failure must never escape into a control loop
             if mode == "multistart":
                 seed = self._last_cmd if self._last_cmd is not None else self._model64.home_q_np()
-                q = self._lbfgs(target, self.cfg.multistart, seed)
+                # +-2 pi joints: of the solution's equivalent values, the one nearest the last command
+                q = nearest_equivalent(self._lbfgs(target, self.cfg.multistart, seed), seed, self._periodic, self._lo, self._hi)
             elif self._slsqp is not None:
                 r = self._slsqp.solve(target, self._warm_start(t_s), warm=True)
                 if not r.accepted:

@@ -111,6 +111,11 @@ FRAME_TIME_RANGE_S = (1e-4, 10.0)
 #: metres per file unit for the named units.
 UNITS_TO_M: dict[str, float] = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254}
 
+#: A human upper arm and forearm (m): ``units="auto"`` takes the named unit that puts both in
+#: this range (the nearest to a 0.3 m upper arm where two do); outside it a read arm is implausible.
+HUMAN_SEGMENT_RANGE_M = (0.15, 0.5)
+_TYPICAL_UPPER_ARM_M = 0.3
+
 _ARM_KEYS = ("right_shoulder", "right_elbow", "right_wrist", "left_shoulder", "left_elbow", "left_wrist")
 
 #: Joint-name presets: shoulder = glenohumeral joint, elbow, wrist, for both arms.
@@ -591,6 +596,42 @@ def _resolve_joint_map(motion: BvhMotion, joint_map) -> tuple[dict[str, str], st
     raise BvhError(f"{motion.path}: joint_map must be None, a preset name or a dict, got {type(joint_map).__name__}")
 
 
+def arm_segment_lengths(motion: BvhMotion, side: str = "right", joint_map: str | dict | None = None) -> tuple[float, float]:
+    """The ``side`` upper arm and forearm lengths in file units (medians over the frames)."""
+    jm, _ = _resolve_joint_map(motion, joint_map)
+    keys = [f"{side}_shoulder", f"{side}_elbow", f"{side}_wrist"]
+    missing = [k for k in keys if k not in jm]
+    if missing:
+        raise BvhError(f"{motion.path}: joint_map lacks the key(s) {', '.join(missing)}")
+    _check_joints_present(motion, jm, keys)
+    s, e, w = (motion.joint_index(jm[k]) for k in keys)
+    G = motion.global_transforms()
+    if len(G) == 0:
+        return math.nan, math.nan
+    p = G[:, :, :3, 3]
+    upper = float(np.median(np.linalg.norm(p[:, e] - p[:, s], axis=-1)))
+    fore = float(np.median(np.linalg.norm(p[:, w] - p[:, e], axis=-1)))
+    return upper, fore
+
+
+def detect_units(motion: BvhMotion, side: str = "right", joint_map: str | dict | None = None) -> tuple[str, float]:
+    """``(name, metres per file unit)`` of the named unit (:data:`UNITS_TO_M`) in which the arm's
+    segments are a human's (:data:`HUMAN_SEGMENT_RANGE_M`); BvhError, naming the lengths, where
+    no unit does (give the units explicitly, e.g. a number of metres per unit)."""
+    upper, fore = arm_segment_lengths(motion, side, joint_map)
+    if not (math.isfinite(upper) and math.isfinite(fore)):
+        return "cm", UNITS_TO_M["cm"]  # no frame to measure (Frames: 0): nothing is scaled anyway
+    lo, hi = HUMAN_SEGMENT_RANGE_M
+    fits = [(n, k) for n, k in UNITS_TO_M.items() if lo <= upper * k <= hi and lo <= fore * k <= hi]
+    if not fits:
+        raise BvhError(
+            f"{motion.path}: cannot tell the file's units: the {side} upper arm is {upper:.4g} and the forearm "
+            f"{fore:.4g} file units long, a human arm ({lo}-{hi} m) in none of {', '.join(UNITS_TO_M)}; give the "
+            "units (--units cm|m|mm|inch or metres per file unit, e.g. --units 0.0564 for CMU's ASF-derived files)"
+        )
+    return min(fits, key=lambda f: abs(math.log(upper * f[1] / _TYPICAL_UPPER_ARM_M)))
+
+
 def _units_scale(units) -> float:
     if isinstance(units, str):
         if units not in UNITS_TO_M:
@@ -662,7 +703,7 @@ def arm_frames(
     motion: BvhMotion,
     side: str = "right",
     joint_map: str | dict | None = None,
-    units: str | float = "cm",
+    units: str | float = "auto",
     up_axis: str = "y",
     body_frame: str = "torso",
     dtype: torch.dtype = torch.float64,
@@ -676,7 +717,8 @@ def arm_frames(
         joint_map: a preset name of :data:`JOINT_MAPS`, a dict with the keys
             ``right_shoulder, right_elbow, right_wrist, left_shoulder, left_elbow,
             left_wrist`` (glenohumeral shoulder, elbow, wrist), or None to detect.
-        units: file units: 'cm', 'm', 'mm', 'inch', or metres per file unit.
+        units: file units: 'cm', 'm', 'mm', 'inch', metres per file unit, or 'auto'
+            (:func:`detect_units`: from the arm's segment lengths, or a BvhError).
         up_axis: the file's up axis, 'y' or 'z'.
         body_frame: 'torso' (per-frame frame from both shoulders and up, origin at
             their mid-point) or 'fixed' (constant axis change, file origin).
@@ -693,7 +735,7 @@ def arm_frames(
     if body_frame not in ("torso", "fixed"):
         raise ValueError(f"body_frame must be 'torso' or 'fixed', got {body_frame!r}")
     A = file_to_robot_axes(up_axis)
-    scale = _units_scale(units)
+    scale = detect_units(motion, side, joint_map)[1] if units == "auto" else _units_scale(units)
     jm, preset = _resolve_joint_map(motion, joint_map)
     if hand_back_axis is None and preset is not None:
         hand_back_axis = HAND_BACK_AXES.get(preset, {}).get(side)

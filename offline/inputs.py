@@ -10,6 +10,7 @@ the file and the line / frame / message.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -27,7 +28,9 @@ class InputConfig:
     side: str = "right"  # which arm of the recording
     # BVH
     joint_map: str | None = None  # preset name (bandai, cmu, mixamo) or None to detect
-    units: str = "cm"  # cm, m, mm, inch, or a number (metres per file unit) as a string
+    # auto (from the arm's segment lengths: offline/bvh.detect_units), cm, m, mm, inch, or a
+    # number (metres per file unit), as a string
+    units: str = "auto"
     up_axis: str = "y"
     body_frame: str = "torso"  # torso or fixed
     # rosbag2
@@ -77,6 +80,26 @@ def _units(units: str) -> str | float:
         return units
 
 
+def arm_warnings(frames: HumanFrames) -> tuple[str, ...]:
+    """A warning (also through ``warnings``) when the read arm's segments (medians over the valid
+    frames) are not a human's (``bvh.HUMAN_SEGMENT_RANGE_M``): wrong units, or a wrong joint."""
+    from .bvh import HUMAN_SEGMENT_RANGE_M
+
+    valid = frames.valid_mask()
+    if not bool(valid.any()):
+        return ()
+    f = frames[valid]
+    upper = float((f.p_elbow_m - f.p_shoulder_m).norm(dim=-1).median())
+    fore = float((f.p_hand_m - f.p_elbow_m).norm(dim=-1).median())
+    lo, hi = HUMAN_SEGMENT_RANGE_M
+    if lo <= upper <= hi and lo <= fore <= hi:
+        return ()
+    msg = (f"warning: implausible human arm: upper arm {upper:.3f} m, forearm {fore:.3f} m (a human's are {lo}-{hi} m); "
+           "check the units (--units) and the joint map")  # fmt: skip
+    warnings.warn(msg, stacklevel=3)
+    return (msg,)
+
+
 def _frames(s, e, h, q, side: str) -> HumanFrames:
     return HumanFrames.from_arrays(s, e, h, q, side=side, dtype=torch.float64)
 
@@ -92,25 +115,29 @@ def load_clip(path: str | Path, cfg: InputConfig | None = None, **overrides) -> 
         raise FileNotFoundError(f"{p}: no such input file or folder")
     kind = input_kind(p)
     if kind == "bvh":
-        from .bvh import arm_frames, read_bvh
+        from .bvh import arm_frames, detect_units, read_bvh
 
+        motion = read_bvh(p)
+        units, notes = _units(cfg.units), ()
+        if units == "auto":
+            name, units = detect_units(motion, cfg.side, cfg.joint_map)
+            notes = (f"units: {name} (detected from the arm's segment lengths; --units to override)",)
         t_s, frames = arm_frames(
-            read_bvh(p), side=cfg.side, joint_map=cfg.joint_map, units=_units(cfg.units),
-            up_axis=cfg.up_axis, body_frame=cfg.body_frame,
+            motion, side=cfg.side, joint_map=cfg.joint_map, units=units, up_axis=cfg.up_axis, body_frame=cfg.body_frame,
         )
-        return MotionClip(t_s, frames, None, kind, str(p))
+        return MotionClip(t_s, frames, None, kind, str(p), notes + arm_warnings(frames))
     if kind == "bag":
         from .bag import read_skeleton_bag
 
         r = read_skeleton_bag(p, cfg.skeleton_topic, cfg.gripper_topic, cfg.frame_id)
         frames = _frames(r.p_shoulder_m, r.p_elbow_m, r.p_hand_m, r.quat_hand_xyzw, cfg.side)
-        return MotionClip(r.t_s, frames, r.gripper_open, kind, str(p), r.problems)
+        return MotionClip(r.t_s, frames, r.gripper_open, kind, str(p), tuple(r.problems) + arm_warnings(frames))
     if kind in ("csv", "npz"):
         from . import table
 
         tb = table.read_csv(p) if kind == "csv" else table.read_npz(p)
         frames = _frames(tb.p_shoulder_m, tb.p_elbow_m, tb.p_hand_m, tb.quat_hand_xyzw, tb.side or cfg.side)
-        return MotionClip(tb.t_s, frames, tb.gripper_open, kind, str(p))
+        return MotionClip(tb.t_s, frames, tb.gripper_open, kind, str(p), arm_warnings(frames))
     try:
         from ..tracking import track_video
     except ImportError as exc:

@@ -26,11 +26,12 @@ import numpy as np
 import torch
 
 from .. import native
-from ..targets.human import HumanFrames
+from ..targets.human import DEFAULT_PLAUSIBILITY, ArmPlausibility, HumanFrames
 from ..loss.terms import LossConfig
 from ..targets.normalize import NormalizeConfig, normalize_to_robot, within_reach
 from ..loss.objective import ee_error_m, ocra_loss
 from ..retargeter import Retargeter, RetargeterConfig
+from ..model.branches import canonical, periodic_mask
 from ..model.robot import RobotModel
 from ..solvers.lbfgs import LbfgsConfig, lbfgs_multistart, resolve_backend, sweep_refine
 from ..solvers.slsqp import SlsqpConfig
@@ -66,6 +67,8 @@ class RetargetConfig:
     normalize: NormalizeConfig = NormalizeConfig()
     mirror: bool = False  # mirror the arm left <-> right before retargeting
     reach_margin: float = 1.05  # frames beyond margin * reach are counted (and still solved)
+    # frames with a segment or position beyond these limits are corrupt data, marked invalid
+    plausibility: ArmPlausibility = DEFAULT_PLAUSIBILITY
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -104,7 +107,7 @@ def prepare_targets(
     frames = frames.to(dtype=model.dtype, device=model.device)
     if cfg.mirror:
         frames = frames.mirrored()
-    valid = frames.valid_mask()
+    valid = frames.valid_mask(cfg.plausibility)
     targets = normalize_to_robot(frames, model.proportions(), cfg.normalize)
     nan = torch.tensor(math.nan, dtype=model.dtype, device=model.device)
     keep = valid[:, None]
@@ -159,6 +162,8 @@ def _solve_multistart(model, targets, valid, loss, cfg, progress) -> np.ndarray:
         q[sel] = res.q_rad.detach().cpu().to(torch.float64).numpy()
         progress(len(sel))
     progress(T - len(idx))
+    # each frame solved alone: +-2 pi joints take the equivalent value nearest the frame before
+    q[idx] = unwrap_path(q[idx], periodic_mask(model), None, model.lower_np, model.upper_np)
     return q
 
 
@@ -170,6 +175,7 @@ def _solve_sequence(model, targets, valid, t_s, loss, cfg, progress) -> tuple[np
     scfg = cfg.sequence
     v_max = model.velocity_np * scfg.velocity_scale
     continuous = ~model.bounded.cpu().numpy()
+    periodic, lo, hi = periodic_mask(model), model.lower_np, model.upper_np  # +-2 pi joints compared modulo 2 pi
     q_prev = t_prev = t_prev_out = None
     clipped = 0
     for s in range(0, T, cfg.chunk_frames):
@@ -182,8 +188,11 @@ def _solve_sequence(model, targets, valid, t_s, loss, cfg, progress) -> tuple[np
             cand_q = res.q_all.detach().cpu().to(torch.float64).numpy()
             cand_loss = res.loss_all.detach().cpu().to(torch.float64).numpy()
             t_sel = t_s[sel]
-            pick = select_path(cand_q, cand_loss, t_sel, v_max, continuous, scfg, q_prev, t_prev)
-            path = unwrap_path(cand_q[np.arange(len(sel)), pick], continuous, q_prev)
+            # full-turn joints: chosen in one canonical turn, then each takes the equivalent nearest the frame before
+            cand_q = canonical(cand_q, periodic, lo, hi)
+            q_from = None if q_prev is None else canonical(q_prev, periodic, lo, hi)
+            pick = select_path(cand_q, cand_loss, t_sel, v_max, continuous, scfg, q_from, t_prev)
+            path = unwrap_path(cand_q[np.arange(len(sel)), pick], periodic, q_prev, lo, hi)
             if scfg.timing == "source":
                 path, _ = enforce_velocity(path, t_sel, v_max, model.lower_np, model.upper_np, q_prev, t_prev)
                 if scfg.refine:

@@ -61,6 +61,7 @@ class OfflineConfig:
     robot: str = "rx200"  # built-in name or robot YAML
     urdf: str | None = None  # any other arm (with ee_link)
     ee_link: str | None = None
+    tool_axes: tuple[str, str] | None = None  # the EE link's approach and grasp axes (None: the robot config's)
     device: str = "cpu"
     dtype: str = "float64"
     loss_kind: str | None = None  # None: the robot config's loss (exact by default)
@@ -144,13 +145,14 @@ _MODELS: dict = {}
 
 
 def _model(cfg: OfflineConfig):
-    key = (cfg.robot, cfg.urdf, cfg.ee_link, cfg.device, cfg.dtype)
+    key = (cfg.robot, cfg.urdf, cfg.ee_link, cfg.tool_axes, cfg.device, cfg.dtype)
     if key not in _MODELS:
         from ..robots import load_robot
 
         dtype = {"float64": torch.float64, "float32": torch.float32}[cfg.dtype]
         _MODELS[key] = load_robot(
-            None if cfg.urdf else cfg.robot, urdf=cfg.urdf, ee_link=cfg.ee_link, dtype=dtype, device=cfg.device
+            None if cfg.urdf else cfg.robot, urdf=cfg.urdf, ee_link=cfg.ee_link, tool_axes=cfg.tool_axes, dtype=dtype,
+            device=cfg.device,
         )
     return _MODELS[key]
 

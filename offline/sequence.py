@@ -15,13 +15,14 @@ score alike, and a warm start never leaves the basin it began in. ``sequence`` m
 3. :func:`enforce_velocity`: a forward pass that clips each step to the velocity limit, so
    no step exceeds it whatever the optimiser did (a no-op when it already holds).
 
-Continuous joints (no position limit) are compared modulo 2 pi and unwrapped along the path.
+Periodic joints (continuous ones, and revolute joints whose range spans 2 pi or more, like the
+UR5's +-2 pi: ``model.branches``) are selected in one canonical turn, and along the path each
+takes, of its equivalent values within the limits, the one nearest the frame before.
 Frames without a target (NaN) are gaps: the step across a gap may take the gap's time.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
 from typing import Callable
 
@@ -32,6 +33,7 @@ from .. import native
 from ..targets.human import HumanFrames
 from ..loss.terms import LossConfig
 from ..loss.objective import flat_targets, loss_and_grad
+from ..model.branches import nearest_equivalent, wrap_angle
 from ..model.robot import RobotModel
 from ..solvers.lbfgs import LbfgsConfig
 from ..solvers.lbfgs_step import LbfgsStep
@@ -65,14 +67,10 @@ class SequenceConfig:
             raise ValueError(f"refine_speed_fraction must be in (0, 1], got {self.refine_speed_fraction}")
 
 
-def _wrap(d: np.ndarray) -> np.ndarray:
-    return (d + math.pi) % (2 * math.pi) - math.pi
-
-
 def joint_steps(q_rad: np.ndarray, continuous: np.ndarray) -> np.ndarray:
     """Per-step joint change ``(T-1, dof)``; continuous joints modulo 2 pi."""
     d = np.diff(q_rad, axis=0)
-    return np.where(continuous, _wrap(d), d)
+    return np.where(continuous, wrap_angle(d), d)
 
 
 def velocity_violations(
@@ -106,6 +104,8 @@ def select_path(
 
     ``q_prev`` / ``t_prev``: the committed state before this chunk, which the first
     transition is costed from. Rows whose losses are all non-finite are gaps (index -1).
+    ``continuous`` joints step modulo 2 pi; a joint with a limited range of a full turn or more
+    is given here in one canonical turn (``branches.canonical``) and unwrapped afterwards.
     """
     T, K, _ = cand_q.shape
     finite = np.isfinite(cand_loss)
@@ -120,7 +120,7 @@ def select_path(
     def trans(qa: np.ndarray, qb: np.ndarray, dt: float) -> np.ndarray:
         # qa (Ka, n), qb (Kb, n) -> (Ka, Kb)
         d = qb[None, :, :] - qa[:, None, :]
-        d = np.where(continuous, _wrap(d), d)
+        d = np.where(continuous, wrap_angle(d), d)
         speed = np.abs(d) / (v_max * max(dt, 1e-9))
         if cfg.timing == "retime":  # the cost of a step is the time it adds
             return cfg.w_time * np.maximum(speed.max(-1) - 1.0, 0.0) * dt
@@ -149,15 +149,21 @@ def select_path(
     return choice
 
 
-def unwrap_path(q_rad: np.ndarray, continuous: np.ndarray, q_prev: np.ndarray | None = None) -> np.ndarray:
-    """Continuous joints: add multiples of 2 pi so each valid step is the shortest one."""
+def unwrap_path(
+    q_rad: np.ndarray, periodic: np.ndarray, q_prev: np.ndarray | None = None,
+    lower: np.ndarray | None = None, upper: np.ndarray | None = None,
+) -> np.ndarray:  # fmt: skip
+    """Periodic joints: add multiples of 2 pi so each valid step is the shortest one that stays
+    within ``lower`` / ``upper`` (default unlimited)."""
     q = q_rad.copy()
+    lo = np.full(q.shape[-1], -np.inf) if lower is None else lower
+    hi = np.full(q.shape[-1], np.inf) if upper is None else upper
     ref = q_prev
     for t in range(len(q)):
         if not np.isfinite(q[t]).all():
             continue
         if ref is not None and np.isfinite(ref).all():
-            q[t] = np.where(continuous, ref + _wrap(q[t] - ref), q[t])
+            q[t] = nearest_equivalent(q[t], ref, periodic, lo, hi)
         ref = q[t]
     return q
 

@@ -19,7 +19,7 @@ from ..targets.human import HumanFrames
 from ..loss.objective import fk_targets, ocra_loss
 from ..model.robot import RobotModel
 from ..robots import RobotConfig
-from ..model.rotations import matrix_to_quat_wxyz
+from ..model.rotations import matrix_to_quat_wxyz, matrix_to_quat_xyzw_np
 from ..solvers.slsqp import SlsqpSolver
 from .inputs import reference_args, smooth_stream
 from .reference import ReferenceOCRA, ReferenceSettings
@@ -30,7 +30,14 @@ def reference_for(model: RobotModel, cfg: RobotConfig) -> ReferenceOCRA:
     lc = cfg.loss
     held = {k: float(v) for k, v in model.fixed_joints.items()}
     st = ReferenceSettings(alpha=lc.alpha, beta=lc.beta, gamma=lc.gamma, k_per_m=lc.softmin_k_per_m)
-    return ReferenceOCRA(model.urdf_source, model.joint_names, model.chain_links, model.ee_link, st, held)
+    return ReferenceOCRA(model.urdf_source, model.joint_names, model.chain_links, model.ee_link, st, held, tool_quat_wxyz(model))
+
+
+def tool_quat_wxyz(model: RobotModel) -> tuple[float, float, float, float]:
+    """The robot's tool frame in its EE link (``tool_axes``) as the reference's quaternion w x y z
+    (the identity for a robot without one: the reference system's own EE frame)."""
+    x, y, z, w = (float(v) for v in matrix_to_quat_xyzw_np(model.chain_spec.R_ee_tool))
+    return w, x, y, z
 
 
 def _stats(err: np.ndarray) -> dict[str, float]:

@@ -104,7 +104,11 @@ class ReferenceOCRA:
         ee_link: str,
         settings: ReferenceSettings = ReferenceSettings(),
         held: Mapping[str, float] | None = None,
+        q_ee_tool_wxyz: Sequence[float] | None = None,
     ) -> None:
+        """``q_ee_tool_wxyz``: a fixed tool rotation after the EE link (quaternion w x y z; the
+        reference system compares the EE link's own frame, the identity). With it, the same
+        definition as a robot with ``tool_axes`` (ocra_torch.model.rotations.tool_rotation)."""
         urdf_model = yourdfpy.URDF.load(str(urdf), load_meshes=False, load_collision_meshes=False, build_scene_graph=True)
         self.robot = pyroki.Robot.from_urdf(urdf_model)
         self.settings = settings
@@ -123,13 +127,15 @@ class ReferenceOCRA:
         links = list(self.robot.links.names)
         self._chain_idx = jnp.array([links.index(n) for n in chain_links])
         self._ee_idx = links.index(ee_link)
+        q_tool = None if q_ee_tool_wxyz is None else jnp.asarray(q_ee_tool_wxyz, dtype=jnp.float64)
         idx = np.asarray(self._arm_idx)
         self.lower, self.upper = lo[idx], hi[idx]
         st = settings
 
         def fk(q):
             T = self.robot.forward_kinematics(self._full.at[self._arm_idx].set(q))
-            return T[self._chain_idx, 4:], T[self._ee_idx, :4]
+            q_ee = T[self._ee_idx, :4]
+            return T[self._chain_idx, 4:], (q_ee if q_tool is None else _quat_mul_wxyz(q_ee, q_tool))
 
         def terms(q, s, e, h, t):
             R, q_ee = fk(q)

@@ -9,6 +9,7 @@ import pytest
 import pytorch_kinematics as pk
 import torch
 
+from ocra_torch.model.rotations import tool_rotation
 from ocra_torch.robots import load_config, load_robot
 
 
@@ -26,4 +27,6 @@ def test_link_poses_match_pytorch_kinematics(name):
     ours = model.link_positions(q, links)
     for i, link in enumerate(links):
         torch.testing.assert_close(ours[:, i], poses[link].get_matrix()[:, :3, 3], atol=1e-6, rtol=0)
-    torch.testing.assert_close(model.fk(q).R_root_ee, poses[model.ee_link].get_matrix()[:, :3, :3], atol=1e-6, rtol=0)
+    # R_root_ee is the tool frame's: the EE link's rotation, then the robot's tool axes
+    R_ee_tool = torch.as_tensor(tool_rotation(*model.tool_axes))
+    torch.testing.assert_close(model.fk(q).R_root_ee, poses[model.ee_link].get_matrix()[:, :3, :3] @ R_ee_tool, atol=1e-6, rtol=0)

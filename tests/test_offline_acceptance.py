@@ -2,7 +2,8 @@
 
 - every clip retargets in every mode, all frames valid;
 - ``sequence`` mode never exceeds a URDF joint-velocity limit, on either clock;
-- with ``timing='retime'`` its mean loss is within 5 % of the best per-frame multi-start loss.
+- with ``timing='retime'`` its mean loss is within 5 % of the best per-frame multi-start loss
+  (or 5e-4 of it where that loss is near zero).
 At the clip's own clock (``timing='source'``) that last bound is physically out of reach on
 these clips: the actors' hands move faster than the robots can follow (up to 3 m/s median in
 the 'active' wave); docs/offline.md gives the measured numbers.
@@ -46,4 +47,7 @@ def test_shared_clips_in_sequence_mode(request, clips, robot):
     print(f"\n{robot}: clip, multistart loss, sequence/multistart (source clock), (retimed), time stretch")
     for r in rows:
         print(f"  {r[0].split('/')[-1]:36s} {r[1]:.4f} {r[2]:6.2f}x {r[3]:6.3f}x {r[4]:5.2f}")
-    assert all(r[3] <= 1.05 for r in rows), rows
+    # within 5 % of the best per-frame loss, or, where that loss is near zero (the panda with its
+    # tool frame matches the hand almost exactly: mean 5e-5 on the 'byebye' clip), within 5e-4
+    # of it in absolute terms (a mean eps_ee of 2 % of the arm length, were it all position)
+    assert all(r[3] <= 1.05 or (r[3] - 1.0) * r[1] <= 5e-4 for r in rows), rows

@@ -99,6 +99,20 @@ def test_invalid_frames_are_reported_and_never_solved(rx200, mode):
     assert np.isfinite(tr.q_rad[tr.valid]).all()
 
 
+def test_implausible_frames_follow_the_configs_limits(rx200):
+    """RetargetConfig.plausibility: a hand 10 m from the elbow is invalid by default; a tighter
+    segment limit than the stream's arm makes every frame invalid (none solved)."""
+    from ocra_torch.targets.human import ArmPlausibility
+
+    t, _, tgt = reachable_stream(rx200, T=20)
+    h = tgt.p_hand_m.clone()
+    h[4] = h[4] + 10.0
+    r = retarget_clip(rx200, t, tgt.with_positions(tgt.p_shoulder_m, tgt.p_elbow_m, h), LossConfig(), Cfg(mode="multistart"))
+    assert r.invalid_frames == 1 and not r.trajectory.valid[4]
+    tight = retarget_clip(rx200, t, tgt, LossConfig(), Cfg(mode="multistart", plausibility=ArmPlausibility(max_segment_m=0.05)))
+    assert tight.invalid_frames == 20 and not tight.trajectory.valid.any()
+
+
 def test_bad_clip_shapes_and_times(rx200):
     t, _, tgt = reachable_stream(rx200, T=10)
     with pytest.raises(ValueError, match="batch shape"):

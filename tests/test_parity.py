@@ -61,6 +61,7 @@ from ocra_torch.targets.human import HumanFrames  # noqa: E402
 from ocra_torch.loss.terms import LossConfig  # noqa: E402
 from ocra_torch.loss.objective import fk_targets, ocra_loss  # noqa: E402
 from ocra_torch.parity.reference import ReferenceOCRA, ReferenceSettings  # noqa: E402
+from ocra_torch.parity.compare import tool_quat_wxyz  # noqa: E402
 from ocra_torch.model.robot import RobotModel  # noqa: E402
 from ocra_torch.robots import RobotConfig, load_robot  # noqa: E402
 from ocra_torch.model.rotations import matrix_to_quat_wxyz, quat_mul_wxyz, quat_wxyz_to_xyzw, quat_xyzw_to_wxyz  # noqa: E402
@@ -236,7 +237,8 @@ def get_case(setup: Setup, request) -> Case:
     if setup.id not in _CASES:
         model, cfg = _load(setup, request)
         loss_cfg, settings = _reference_loss(cfg)
-        ref = ReferenceOCRA(cfg.urdf_path(), model.joint_names, model.chain_links, model.ee_link, settings)
+        ref = ReferenceOCRA(cfg.urdf_path(), model.joint_names, model.chain_links, model.ee_link, settings,
+                            q_ee_tool_wxyz=tool_quat_wxyz(model))  # the robot's tool frame, as ours
         reach = model.proportions(n_samples=512).reach_m
         q, target, labels, axes = _frames(model, reach, zlib.crc32(setup.id.encode()))
         case = Case(setup, model, cfg, loss_cfg, ref, reach, q, target, labels, *([None] * 5), axes)

@@ -80,6 +80,19 @@ def test_unreachable_frame_is_not_sent_to_the_solver(rx200, stream):
     assert rt._warm is None
 
 
+def test_implausible_arm_limits_are_the_configs(rx200, stream):
+    """RetargeterConfig.plausibility: a frame the default accepts is rejected, with no command,
+    under a tighter segment limit (the rx200 stream's segments are 0.2-0.3 m)."""
+    from ocra_torch.targets.human import ArmPlausibility
+
+    model, cfg = rx200
+    _, targets = stream
+    assert Retargeter(model, cfg.loss).solve(targets[0], 0.0).ok
+    tight = Retargeter(model, cfg.loss, RetargeterConfig(plausibility=ArmPlausibility(max_segment_m=0.1)))
+    r = tight.solve(targets[0], 0.0)
+    assert not r.ok and "implausibly long" in r.reason and r.q_rad is None
+
+
 def test_lost_stream_triggers_multistart_again(rx200, stream):
     model, cfg = rx200
     _, targets = stream

@@ -15,6 +15,7 @@ import torch
 
 from conftest import SHARED_ROBOT_NAMES
 from reference_fk import ReferenceFK
+from ocra_torch.model.rotations import tool_rotation
 from ocra_torch.model.robot import RobotModel
 from ocra_torch.robots import RobotConfig, builtin_robots, load_config, load_robot
 from ocra_torch.model.urdf import arm_path
@@ -70,7 +71,7 @@ def assert_fk_matches_reference(
         exp_P.append([T[link][:3, 3] for link in links])
         exp_chain.append([T[link][:3, 3] for link in model.chain_links])
         exp_p_ee.append(T[model.ee_link][:3, 3])
-        exp_R_ee.append(T[model.ee_link][:3, :3])
+        exp_R_ee.append(T[model.ee_link][:3, :3] @ tool_rotation(*model.tool_axes))  # the tool frame at the EE link
     np.testing.assert_allclose(P, np.array(exp_P), atol=atol, rtol=0, err_msg="link_positions")
     np.testing.assert_allclose(P_chain, np.array(exp_chain), atol=atol, rtol=0, err_msg="p_root_chain")
     np.testing.assert_allclose(p_ee, np.array(exp_p_ee), atol=atol, rtol=0, err_msg="p_root_ee")

@@ -32,7 +32,7 @@ it is 1.2x / 2x faster with the gradient, but the live path runs the native kern
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple, Sequence
 
 import numpy as np
@@ -73,6 +73,9 @@ class ChainSpec:
     C: np.ndarray  # (F, 3, 3)
     A: np.ndarray  # (n_theta, dof)
     b: np.ndarray  # (n_theta,)
+    # the tool frame in the EE link's axes (x the approach axis, y the grasp axis): FK's EE
+    # rotation is the tool frame's, R_root_tool = R_root_ee @ R_ee_tool (robot YAML ``tool_axes``)
+    R_ee_tool: np.ndarray = field(default_factory=lambda: np.eye(3))
 
     @classmethod
     def from_frames(
@@ -83,10 +86,12 @@ class ChainSpec:
         axes: Sequence[np.ndarray],
         A: np.ndarray,
         b: np.ndarray,
+        R_ee_tool: np.ndarray | None = None,
     ) -> "ChainSpec":
         """From per-frame URDF data: ``joint_types[k]`` 'fixed' | 'revolute' | 'prismatic', the
         (4, 4) transform from frame k-1 to frame k's joint, the joint axis in that joint frame.
-        Moving frames take theta entries in order."""
+        Moving frames take theta entries in order. ``R_ee_tool``: the tool frame in the last
+        frame's axes (default the identity)."""
         F = len(names)
         kind = tuple(_KINDS[t] for t in joint_types)
         C = np.stack([np.eye(3) if kind[k] == FIXED else align_z_to(axes[k]) for k in range(F)])
@@ -105,7 +110,14 @@ class ChainSpec:
             raise ValueError("frame 0 is the root and cannot have a joint")
         if A.shape[0] != n:
             raise ValueError(f"A has {A.shape[0]} rows for {n} moving frames")
-        return cls(tuple(names), kind, tuple(theta_index), G, pt, C, np.asarray(A, np.float64), np.asarray(b, np.float64))
+        R_tool = np.eye(3) if R_ee_tool is None else np.asarray(R_ee_tool, dtype=np.float64)
+        return cls(tuple(names), kind, tuple(theta_index), G, pt, C, np.asarray(A, np.float64), np.asarray(b, np.float64), R_tool)
+
+    @property
+    def ee_rotation_T(self) -> np.ndarray:
+        """``E`` with ``R_root_tool = Rt_ee @ E``: the last frame's alignment undone (``C^T``), then
+        the tool rotation. The one constant both FKs (torch, C) end the chain with."""
+        return self.C[-1].T @ self.R_ee_tool
 
     @property
     def n_theta(self) -> int:
@@ -122,7 +134,7 @@ class ChainPoses(NamedTuple):
     """Batched FK of every kept frame. ``N`` configurations."""
 
     p_frames: torch.Tensor  # (N, F, 3) frame origins, root frame, m
-    R_ee: torch.Tensor  # (N, 3, 3) rotation of the last frame (the EE)
+    R_ee: torch.Tensor  # (N, 3, 3) rotation of the tool frame at the last frame (the EE; ChainSpec.R_ee_tool)
 
 
 class TorchChain:
@@ -134,8 +146,8 @@ class TorchChain:
         self.dtype, self.device = dtype, device
         self.G = torch.tensor(spec.G, **kw)
         self.pt = torch.tensor(spec.pt, **kw)
-        C_ee = spec.C[-1]
-        self.C_ee_T = None if np.array_equal(C_ee, np.eye(3)) else torch.tensor(C_ee.T.copy(), **kw)
+        E = spec.ee_rotation_T
+        self.C_ee_T = None if np.array_equal(E, np.eye(3)) else torch.tensor(E, **kw)
         self.A = torch.tensor(spec.A, **kw)
         self.b = torch.tensor(spec.b, **kw)
         self.identity_map = spec.A.shape[0] == spec.A.shape[1] and np.array_equal(spec.A, np.eye(spec.A.shape[0])) and not spec.b.any()

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from .kinematics import ChainSpec, TorchChain
+from .rotations import tool_rotation
 from .urdf import ACTUATED_TYPES, ArmPath, arm_path
 
 
@@ -67,6 +68,7 @@ class RobotModel:
         shoulder_link: str | None = None,
         elbow_link: str | None = None,
         fixed_joints: Mapping[str, float] | None = None,
+        tool_axes: tuple[str, str] = ("+x", "+y"),
         name: str | None = None,
         dtype: torch.dtype = torch.float64,
         device: str | torch.device = "cpu",
@@ -143,6 +145,9 @@ class RobotModel:
         if len(chain_links) < 2:
             raise ValueError("the robot chain needs at least 2 chain links (a polyline of one segment)")
         self.chain_links = chain_links
+        # the tool frame (approach, grasp axes of the EE link): what the loss compares with the hand frame
+        self.tool_axes = (str(tool_axes[0]), str(tool_axes[1]))
+        self._R_ee_tool = tool_rotation(*self.tool_axes)
 
         self._frames = self._frame_specs(set(chain_links) | {self.shoulder_link, self.elbow_link, ee_link})
         self._build_tensors()
@@ -182,6 +187,7 @@ class RobotModel:
                 [f.axis for f in self._frames],
                 self._A_np,
                 self._b_np,
+                self._R_ee_tool,
             )
         self._kin = TorchChain(self._spec, self.dtype, self.device)
         idx = {name: k for k, name in enumerate(self._spec.names)}

@@ -123,3 +123,28 @@ def quat_xyzw_to_matrix_np(q) -> np.ndarray:
     """NumPy front end: quaternions ``(..., 4)`` (x, y, z, w), normalised first -> ``(..., 3, 3)``."""
     t = torch.tensor(np.asarray(q, dtype=np.float64))
     return quat_wxyz_to_matrix(quat_xyzw_to_wxyz(t / t.norm(dim=-1, keepdim=True))).numpy()
+
+
+_AXES = {"x": 0, "y": 1, "z": 2}
+
+
+def tool_rotation(approach: str = "+x", grasp: str = "+y") -> np.ndarray:
+    """The tool frame in the EE link's axes, ``R_ee_tool`` (3, 3): its x is the EE axis named by
+    ``approach`` (the gripper's pointing direction, which follows the hand's x: wrist -> index
+    knuckle), its y the axis named by ``grasp`` (the direction the fingers close along, which
+    follows the hand's y), z = x cross y. Axes are ``[+-]x|y|z``, e.g. ``"+z"``, ``"-y"``."""
+
+    def unit(name: str, what: str) -> np.ndarray:
+        text = str(name).strip().lower()
+        sign = -1.0 if text.startswith("-") else 1.0
+        axis = text.lstrip("+-")
+        if axis not in _AXES or len(text) - len(axis) > 1:
+            raise ValueError(f"tool {what} axis must be one of +x, -x, +y, -y, +z, -z; got {name!r}")
+        v = np.zeros(3)
+        v[_AXES[axis]] = sign
+        return v
+
+    x, y = unit(approach, "approach"), unit(grasp, "grasp")
+    if abs(float(x @ y)) > 0:
+        raise ValueError(f"tool approach axis {approach!r} and grasp axis {grasp!r} must be different axes")
+    return np.stack([x, y, np.cross(x, y)], axis=1)

@@ -50,7 +50,7 @@ def _robot_arrays(model: RobotModel, cfg: LossConfig) -> tuple[np.ndarray, np.nd
     spec = model.chain_spec
     assert all(k == FIXED or k in (1, 2) for k in spec.kind)
     chain = [model.frame_index(n) for n in model.chain_links]
-    C_ee = spec.C[-1]
+    E = spec.ee_rotation_T  # R_root_tool = Rt_ee @ E: the EE alignment and the tool frame
     A, b = spec.A, spec.b
     identity = A.shape[0] == A.shape[1] and np.array_equal(A, np.eye(A.shape[0])) and not b.any()
     bounded = model.bounded.cpu().numpy()
@@ -58,12 +58,12 @@ def _robot_arrays(model: RobotModel, cfg: LossConfig) -> tuple[np.ndarray, np.nd
     hi = np.where(bounded, model.upper_np, 0.0)
     ints = {
         "nf": len(spec.kind), "nth": A.shape[0], "dof": model.dof, "m": len(chain), "identity": int(identity),
-        "has_cee": int(not np.array_equal(C_ee, np.eye(3))), "reference": int(cfg.kind == "reference"),
+        "has_cee": int(not np.array_equal(E, np.eye(3))), "reference": int(cfg.kind == "reference"),
     }  # fmt: skip
     floats = {"alpha": cfg.alpha, "beta": cfg.beta, "gamma": cfg.gamma, "k": cfg.softmin_k_per_m, "p": cfg.softmin_power}
     ip = np.concatenate([pack(ROBOT_INT_HEADER, ints, np.int32), spec.kind, spec.theta_index, chain, bounded]).astype(np.int32)
     dp = np.concatenate([
-        pack(ROBOT_FLOAT_HEADER, floats, np.float64), spec.G.reshape(-1), spec.pt.reshape(-1), C_ee.T.reshape(-1),
+        pack(ROBOT_FLOAT_HEADER, floats, np.float64), spec.G.reshape(-1), spec.pt.reshape(-1), E.reshape(-1),
         A.reshape(-1), b, np.where(bounded, (lo + hi) / 2, 0.0), np.where(bounded, (hi - lo) / 2, 1.0),
     ]).astype(np.float64)  # fmt: skip
     return ip, dp

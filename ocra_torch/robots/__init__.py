@@ -39,6 +39,9 @@ class RobotConfig:
     chain_links: tuple[str, ...] | None = None  # None: shoulder, elbow, EE
     chain_presets: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
     fixed_joints: Mapping[str, float] = field(default_factory=dict)
+    # the EE link's axes that the hand frame's x (approach: wrist -> index knuckle) and y (grasp:
+    # the fingers close along it) map to, [+-]x|y|z (RobotModel tool_axes, docs/robots.md)
+    tool_axes: tuple[str, str] = ("+x", "+y")
     loss: LossConfig = LossConfig()
     base_dir: str = ""  # where a relative ``urdf`` is resolved; set by the loader
 
@@ -73,6 +76,7 @@ class RobotConfig:
             shoulder_link=self.shoulder_link,
             elbow_link=self.elbow_link,
             fixed_joints=self.fixed_joints,
+            tool_axes=self.tool_axes,
             name=self.name or None,
             dtype=dtype,
             device=device,
@@ -125,10 +129,12 @@ def load_robot(
     urdf: str | Path | None = None,
     ee_link: str | None = None,
     chain: str | None = None,
+    tool_axes: tuple[str, str] | None = None,
     dtype: torch.dtype = torch.float64,
     device: str | torch.device = "cpu",
 ) -> tuple[RobotModel, RobotConfig]:
-    """Load a robot by built-in name / YAML path, or from ``urdf`` + ``ee_link``."""
+    """Load a robot by built-in name / YAML path, or from ``urdf`` + ``ee_link``; ``tool_axes``
+    (approach, grasp: ``[+-]x|y|z`` of the EE link) replaces the config's tool frame."""
     if urdf is not None:
         if ee_link is None:
             raise ValueError("loading a robot from a URDF needs its end-effector link name (ee_link / --ee)")
@@ -138,4 +144,6 @@ def load_robot(
         if ee_link is not None and ee_link != cfg.ee_link:
             # Another EE: the config's landmarks and chain may not lie on the new path.
             cfg = replace(cfg, ee_link=ee_link, chain_links=None, shoulder_link=None, elbow_link=None, chain_presets={})
+    if tool_axes is not None:
+        cfg = replace(cfg, tool_axes=(str(tool_axes[0]), str(tool_axes[1])))
     return cfg.build(chain, dtype=dtype, device=device), cfg

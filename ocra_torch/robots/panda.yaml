@@ -9,4 +9,7 @@ elbow_link: panda_link4
 chain_links: [panda_link2, panda_link4, panda_hand_tcp]
 chain_presets:
   detailed: [panda_link2, panda_link4, panda_link6, panda_hand_tcp]
+# the gripper points along the EE link's z: the hand's x (wrist -> index knuckle) maps to +z,
+# its y to the axis the fingers close along (docs/robots.md, tool frame)
+tool_axes: [+z, +y]
 loss: {alpha: 0.67, beta: 0.33, gamma: 1.34}

@@ -9,4 +9,7 @@ elbow_link: lower_arm_link
 chain_links: [upper_arm_link, lower_arm_link, gripper_frame_link]
 chain_presets:
   detailed: [upper_arm_link, lower_arm_link, wrist_link, gripper_frame_link]
+# the gripper points along the EE link's z: the hand's x (wrist -> index knuckle) maps to +z,
+# its y to the axis the fingers close along (docs/robots.md, tool frame)
+tool_axes: [+z, +x]
 loss: {alpha: 0.67, beta: 0.33, gamma: 1.34}

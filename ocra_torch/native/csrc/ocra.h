@@ -41,7 +41,7 @@
 #define RIP_DOF 2       /* joint values q */
 #define RIP_M 3         /* robot chain points */
 #define RIP_IDENTITY 4  /* 1: theta = q */
-#define RIP_HAS_CEE 5   /* 1: the end effector has a fixed rotation CeeT */
+#define RIP_HAS_CEE 5   /* 1: the chain ends with a fixed rotation CeeT (ChainSpec.ee_rotation_T: the EE axis alignment undone, then the tool frame) */
 #define RIP_REFERENCE 6 /* 1: the reference loss (log-sum-exp soft minimum), 0: the exact one */
 #define RIP_HEADER 7
 #define RDP_ALPHA 0 /* weight of eps_s^2 (shape) */

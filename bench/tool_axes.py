@@ -1,0 +1,79 @@
+"""The tool frame on recorded motion: the per-frame optimum with the EE link's own axes against
+the robot's declared ``tool_axes`` (``python bench/tool_axes.py [--robots panda,so101]
+[--axes +z/+x,+z/+y] [--step 5] [--starts 32]``).
+
+For each robot and tool frame, every ``step``-th frame of the shared BVH clips (right arm,
+torso frame, normalised onto the robot) is solved by a ``starts``-start multi-start; printed:
+the orientation error (tool frame against hand frame), the approach-axis error (tool x against
+the hand's x) and the EE position error, medians and p90 over all frames.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+
+import numpy as np
+import torch
+
+
+def measure(name: str, axes: tuple[str, str], step: int = 5, starts: int = 32, max_frames: int | None = None) -> dict:
+    from ocra_torch.bench.quality import errors
+    from ocra_torch.bench.workloads import clip_targets
+    from ocra_torch.model.rotations import quat_wxyz_to_matrix, quat_xyzw_to_wxyz
+    from ocra_torch.robots import load_config
+    from ocra_torch.solvers.lbfgs import LbfgsConfig, lbfgs_multistart
+
+    cfg = load_config(name)
+    model = replace(cfg, tool_axes=axes).build(dtype=torch.float64)
+    clips = clip_targets(model, max_frames=max_frames)
+    ori, approach, ee = [], [], []
+    for tg in clips.values():
+        tg = tg[::step]
+        tg = tg[tg.valid_mask()]
+        res = lbfgs_multistart(model, tg, cfg.loss, LbfgsConfig(num_starts=starts, max_iter=300, restart_every=15))
+        q = res.q_rad.detach().numpy()
+        e = errors(model, q, tg)
+        with torch.no_grad():
+            x_tool = model.fk(torch.as_tensor(q)).R_root_ee[..., :, 0]
+        x_hand = quat_wxyz_to_matrix(quat_xyzw_to_wxyz(tg.quat_hand_xyzw))[..., :, 0]
+        cos = (x_tool * x_hand).sum(-1).clamp(-1.0, 1.0)
+        approach.append(np.degrees(torch.acos(cos).numpy()))
+        ori.append(e["orientation_deg"])
+        ee.append(e["ee_m"])
+    if not ee:
+        return {"robot": name, "tool_axes": axes, "frames": 0, "clips": 0}
+    ori, approach, ee = map(np.concatenate, (ori, approach, ee))
+    return {
+        "robot": name, "tool_axes": axes, "frames": len(ee), "clips": len(clips),
+        "orientation_deg": (float(np.median(ori)), float(np.percentile(ori, 90))),
+        "approach_deg": (float(np.median(approach)), float(np.percentile(approach, 90))),
+        "ee_mm": float(np.median(ee) * 1e3),
+    }  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> None:
+    from ocra_torch.robots import load_config
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--robots", default="panda,so101")
+    p.add_argument("--axes", default=None, help="APPROACH/GRASP,... (default: +x/+y and each robot's own)")
+    p.add_argument("--step", type=int, default=5, help="every STEP-th frame (default 5)")
+    p.add_argument("--starts", type=int, default=32)
+    p.add_argument("--max-frames", type=int, default=None, help="the first frames of each clip only")
+    args = p.parse_args(argv)
+    torch.set_num_threads(2)
+    for name in args.robots.split(","):
+        cands = [tuple(a.split("/")) for a in args.axes.split(",")] if args.axes else [("+x", "+y"), load_config(name).tool_axes]
+        for axes in dict.fromkeys(cands):
+            r = measure(name, axes, args.step, args.starts, args.max_frames)
+            if not r["frames"]:
+                print(f"{name} tool_axes={axes}: no clips (../shared/motion absent)")
+                continue
+            (om, op), (am, ap) = r["orientation_deg"], r["approach_deg"]
+            print(f"{name} tool_axes={axes}: orientation median {om:.1f} deg (p90 {op:.1f}), approach-axis median "
+                  f"{am:.1f} deg (p90 {ap:.1f}), EE median {r['ee_mm']:.1f} mm, {r['frames']} frames of {r['clips']} clips")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()

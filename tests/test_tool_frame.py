@@ -1,0 +1,100 @@
+"""The tool frame: which EE link axis is the gripper's approach axis and which its grasp axis,
+per robot (robot YAML ``tool_axes``), in the FK's EE rotation that the loss compares with the
+hand frame."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from ocra_torch import native
+from ocra_torch.loss.objective import ocra_loss
+from ocra_torch.model.rotations import tool_rotation
+from ocra_torch.robots import builtin_robots, load_robot
+
+# the link just before the gripper: the gripper points from it towards the EE
+WRIST = {"rx200": "rx200/wrist_link", "panda": "panda_link7", "so101": "wrist_link", "ur5": "wrist_3_link"}
+
+
+def test_tool_rotation_is_the_named_axes():
+    R = tool_rotation("+z", "+y")
+    np.testing.assert_array_equal(R[:, 0], [0, 0, 1])
+    np.testing.assert_array_equal(R[:, 1], [0, 1, 0])
+    np.testing.assert_array_equal(R[:, 2], np.cross(R[:, 0], R[:, 1]))
+    assert np.linalg.det(R) == 1.0
+    np.testing.assert_array_equal(tool_rotation(), np.eye(3))
+    np.testing.assert_array_equal(tool_rotation("-x", "-y")[:, 2], [0, 0, 1])
+    for bad in [("+w", "+y"), ("++x", "+y"), ("x", "-x"), ("+z", "z")]:
+        with pytest.raises(ValueError, match="tool"):
+            tool_rotation(*bad)
+
+
+@pytest.mark.parametrize("name", ["rx200", "panda", "so101", "ur5"])
+def test_the_declared_approach_axis_points_along_the_gripper(name):
+    """Independent of the declaration: at random poses the tool x axis points from the wrist link
+    towards the gripper's EE point (a wrong axis is 90 degrees off)."""
+    assert name in builtin_robots()
+    model, _ = load_robot(name)
+    q = model.random_q(32, torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        p = model.link_positions(q, [WRIST[name], model.ee_link])
+        x_tool = model.fk(q).R_root_ee[..., :, 0]
+    d = p[:, 1] - p[:, 0]
+    cos = (x_tool * d).sum(-1) / d.norm(dim=-1)
+    assert float(cos.min()) > 0.9, (name, float(cos.min()))
+
+
+def test_a_tool_frame_changes_only_the_orientation_term_and_both_kernels_agree():
+    """Re-expressing the EE frame moves eps_o, not the chain points; the native kernel (which gets
+    the same constant) gives the torch definition's loss."""
+    plain, cfg = load_robot("panda", tool_axes=("+x", "+y"))
+    tool, _ = load_robot("panda")
+    assert tool.tool_axes == ("+z", "+y") and plain.tool_axes == ("+x", "+y")
+    q = plain.random_q(16, torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        fa, fb = plain.fk(q), tool.fk(q)
+        torch.testing.assert_close(fa.p_root_chain, fb.p_root_chain, rtol=0, atol=0)
+        torch.testing.assert_close(fb.R_root_ee, fa.R_root_ee @ torch.as_tensor(tool_rotation("+z", "+y")), rtol=0, atol=1e-15)
+        from ocra_torch.loss.objective import fk_targets
+
+        tg = fk_targets(plain, plain.random_q(16, torch.Generator().manual_seed(2)))
+        la, lb = ocra_loss(plain, q, tg, cfg.loss), ocra_loss(tool, q, tg, cfg.loss)
+    torch.testing.assert_close(la.eps_s, lb.eps_s, rtol=0, atol=0)
+    assert float((la.eps_o - lb.eps_o).abs().max()) > 0.1
+    if native.available():
+        f, _ = native.objective_for(tool, cfg.loss).evaluate(q.numpy(), tg.packed())
+        np.testing.assert_allclose(f, lb.total.numpy(), rtol=1e-10, atol=1e-13)
+
+
+@pytest.mark.parametrize("name", ["panda", "so101"])
+def test_on_recorded_motion_the_declared_tool_frame_aims_the_gripper_better(name):
+    """bench/tool_axes.py on the first frames of the shared clips: the declared tool axes follow
+    the hand's pointing direction far better than the EE link's own axes."""
+    from ocra_torch.bench.tool_axes import measure
+    from ocra_torch.bench.workloads import default_motion_dir
+
+    if not any(default_motion_dir().glob("*.bvh")):
+        pytest.skip(f"no BVH clips in {default_motion_dir()} (the shared test data)")
+    _, cfg = load_robot(name)
+    raw = measure(name, ("+x", "+y"), step=10, starts=16, max_frames=200)
+    tool = measure(name, cfg.tool_axes, step=10, starts=16, max_frames=200)
+    assert tool["frames"] == raw["frames"] > 50
+    assert tool["approach_deg"][0] < 30 and tool["approach_deg"][0] < raw["approach_deg"][0] - 20, (raw, tool)
+
+
+def test_the_cli_takes_tool_axes_for_any_urdf(capsys):
+    from ocra_torch.app import cli
+    from ocra_torch.robots import load_config
+
+    urdf = str(load_config("panda").urdf_path())
+    args = cli.build_parser().parse_args(["demo", "--urdf", urdf, "--ee", "panda_hand_tcp", "--tool-axes", "+z,+y"])
+    model, _ = cli._load(args)
+    assert model.tool_axes == ("+z", "+y")
+    args = cli.build_parser().parse_args(["retarget", "x.bvh", "--out", "o", "--tool-axes", "-z, +x"])
+    assert args.tool_axes == ("-z", "+x")
+    for bad in ("+w,+y", "+z", "+z,+z"):
+        with pytest.raises(SystemExit) as exc:
+            cli.build_parser().parse_args(["demo", "--tool-axes", bad])
+        assert exc.value.code == 2
+    assert "--tool-axes" in capsys.readouterr().err
