@@ -23,6 +23,8 @@
     solve_info_topic: /ocra/solve_info  # std_msgs/Float64MultiArray: ok, loss terms, EE error, solve time
     joint_states_topic: /joint_states  # sensor_msgs/JointState: the robot's measured joints (read by name)
     watchdog_s: 0.5  # no valid skeleton for this long: stop sending and hold
+    max_skeleton_age_s: 0.5  # skeletons stamped longer ago than this are rejected, and no command leaves from one older than this
+    max_future_stamp_s: 0.05  # skeletons stamped more than this ahead of the node's clock are rejected (clock skew allowed)
     loss_kind: exact  # exact | reference (SPEC section 4 as written)
     warm_solver: lbfgs  # lbfgs (warm L-BFGS, exact) | slsqp (the reference's)
     max_speed_scale: 1.0  # per-step joint speed limit as a multiple of the URDF velocity (<= 0: off)
@@ -69,4 +71,5 @@
     gripper_period_s: 4.0  # arc/demo: the gripper toggles every half period (0 = always open)
     # visualizer
     viewer: spawn  # spawn (native viewer) | serve (web viewer) | save (.rrd file)
+    bind_address: 127.0.0.1  # spawn / serve: the address the viewer listens on (0.0.0.0 = every interface)
     rrd_path: ""  # save: the .rrd file to write

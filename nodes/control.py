@@ -1,10 +1,13 @@
-"""The control nodes' logic that needs no ROS: newest-only hand-over, watchdog, command clock, goal timing."""
+"""The control nodes' logic that needs no ROS: newest-only hand-over, stamp checks, watchdog
+and its monitor thread, command clock, goal timing."""
 
 from __future__ import annotations
 
 import math
 import threading
-from dataclasses import replace
+import time
+from dataclasses import dataclass, replace
+from typing import Callable
 
 import numpy as np
 
@@ -42,37 +45,106 @@ class LatestSlot:
 
 
 class Watchdog:
-    """Stale when no valid input arrived for ``timeout_s``. ``feed`` and ``check`` report changes."""
+    """Stale when no valid input arrived for ``timeout_s``. ``feed`` and ``check`` report changes.
+
+    Thread-safe: the executor thread feeds it, the monitor thread checks it and the solver
+    thread asks ``expired`` right before each command."""
 
     def __init__(self, timeout_s: float) -> None:
         if not timeout_s > 0:
             raise ValueError(f"watchdog timeout must be > 0 s, got {timeout_s}")
         self.timeout_s = timeout_s
+        self._lock = threading.Lock()
         self._last: float | None = None
         self.stale = True  # nothing received yet: nothing may be sent
 
     def feed(self, t_s: float) -> bool:
         """A valid input at ``t_s``; True when this ends a stale period."""
-        self._last = t_s
-        was, self.stale = self.stale, False
-        return was
+        with self._lock:
+            self._last = t_s
+            was, self.stale = self.stale, False
+            return was
 
     def check(self, t_s: float) -> bool:
         """True when the input has just gone stale at ``t_s``."""
-        if self.stale or self._last is None:
+        with self._lock:
+            if self.stale or self._last is None:
+                return False
+            if t_s - self._last > self.timeout_s:
+                self.stale = True
+                return True
             return False
-        if t_s - self._last > self.timeout_s:
-            self.stale = True
-            return True
-        return False
 
     def expired(self, t_s: float) -> bool:
         """Stale at ``t_s`` by the clock, whether or not ``check`` has run since (the solver
-        thread asks this, so a late timer callback cannot let a command through)."""
-        return self.stale or self._last is None or t_s - self._last > self.timeout_s
+        thread asks this, so a late check cannot let a command through)."""
+        with self._lock:
+            return self.stale or self._last is None or t_s - self._last > self.timeout_s
 
     def since_last_s(self, t_s: float) -> float:
-        return math.inf if self._last is None else t_s - self._last
+        with self._lock:
+            return math.inf if self._last is None else t_s - self._last
+
+    def deadline_s(self) -> float:
+        """When the input goes stale if nothing more arrives (inf while stale)."""
+        with self._lock:
+            return math.inf if self.stale or self._last is None else self._last + self.timeout_s
+
+
+class WatchdogMonitor:
+    """Runs ``watchdog.check`` on a thread of its own, waking at the watchdog's deadline
+    (``time.monotonic`` clock), and calls ``on_stale(late_s)`` once per stale period, with
+    ``late_s`` how long after the deadline it noticed. An executor timer would fire only when
+    the executor gets to it (measured: 54-97 ms late under load); this thread wakes at the
+    deadline itself, and at least every ``poll_s`` to see a new feed."""
+
+    def __init__(self, watchdog: Watchdog, on_stale: Callable[[float], None], poll_s: float) -> None:
+        if not poll_s > 0:
+            raise ValueError(f"poll period must be > 0 s, got {poll_s}")
+        self.watchdog, self.on_stale, self.poll_s = watchdog, on_stale, poll_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="watchdog", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            deadline = self.watchdog.deadline_s()
+            now = time.monotonic()
+            if self.watchdog.check(now):
+                self.on_stale(now - deadline)
+                continue
+            self._stop.wait(max(0.0, min(deadline - now, self.poll_s)) + 1e-4)
+
+
+@dataclass(frozen=True)
+class StampGate:
+    """Accepts a skeleton by its header stamp, on the receiving node's clock: not older than
+    ``max_age_s``, not later than ``max_future_s`` ahead (clock skew between machines)."""
+
+    max_age_s: float
+    max_future_s: float
+
+    def __post_init__(self) -> None:
+        if not (self.max_age_s > 0 and math.isfinite(self.max_age_s)):
+            raise ValueError(f"max_skeleton_age_s must be a finite number > 0 s, got {self.max_age_s}")
+        if not (self.max_future_s >= 0 and math.isfinite(self.max_future_s)):
+            raise ValueError(f"max_future_stamp_s must be a finite number >= 0 s, got {self.max_future_s}")
+
+    def verdict(self, stamp_s: float, now_s: float) -> str | None:
+        """None when acceptable, else ``"stale"`` or ``"future"``."""
+        age_s = now_s - stamp_s
+        if age_s > self.max_age_s:
+            return "stale"
+        if -age_s > self.max_future_s:
+            return "future"
+        return None
 
 
 def goal_duration_s(q_goal: np.ndarray, q_now: np.ndarray, v_max_rad_s: float, min_s: float, round_up: bool) -> float:

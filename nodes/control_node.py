@@ -7,8 +7,15 @@ limits, per-step velocity limit, ``ok=False`` on bad input) and hands the comman
 subclass's ``send_command``. Safety:
 - no command from an invalid message (wrong frame_id, fewer than 3 poses, NaN, a
   degenerate arm): it is dropped with a warning and does not feed the watchdog;
+- no command from a stale or future skeleton: one stamped more than ``max_skeleton_age_s``
+  ago, or more than ``max_future_stamp_s`` ahead of the node's clock, is rejected (counted
+  in the solve info, does not feed the watchdog);
 - watchdog: no valid skeleton for ``watchdog_s`` -> nothing is sent (the robot holds its
-  last command) until a valid one arrives; both changes are logged;
+  last command) until a valid one arrives; both changes are logged. The bound includes a
+  solve in flight: right before a command leaves, the solver thread checks the clock (not
+  the watchdog's thread) and drops it when its skeleton arrived more than ``watchdog_s`` ago
+  or is stamped more than ``max_skeleton_age_s`` ago; the watchdog's own thread wakes at the
+  deadline (last arrival + ``watchdog_s``) to log, clear the slot and call ``on_stale``;
 - an exception anywhere in a solve is logged and the node carries on.
 """
 
@@ -30,7 +37,7 @@ from ocra_torch.retargeter import Retargeter, RetargetResult
 from ocra_torch.robots import load_robot
 from ocra_torch.tracking.target import TargetMaker
 
-from .control import CommandClock, LatestSlot, Watchdog, loss_config, retargeter_config
+from .control import CommandClock, LatestSlot, StampGate, Watchdog, WatchdogMonitor, loss_config, retargeter_config
 from .conversions import BadSkeleton, joint_state, pose_array_to_frames, positions_by_name, s_to_stamp, solve_info, stamp_to_s
 from .params import declare
 from .settings import ControlSettings
@@ -62,11 +69,14 @@ class ControlNode(Node):
         self.rt_cfg = retargeter_config(s)
         self.targets = TargetMaker(self.model.proportions(), s.normalize)
         self.watchdog = Watchdog(s.watchdog_s)
+        self.max_age_s = s.max_skeleton_age_s
+        self.stamp_gate = StampGate(self.max_age_s, s.max_future_stamp_s)
         self.slot = LatestSlot()
         self.q_measured: np.ndarray | None = None
         self.mocap_state = ""
         self.gripper_open: bool | None = None
-        self.counts = {"received": 0, "bad": 0, "solved": 0, "failed": 0, "sent": 0, "errors": 0}
+        self.counts = {"received": 0, "bad": 0, "solved": 0, "failed": 0, "sent": 0, "errors": 0,
+                       "rejected_stale": 0, "rejected_future": 0, "dropped_late": 0}
         self.q_last_cmd: np.ndarray | None = None
         self._retargeter: Retargeter | None = None
         self._restart = False  # set by the watchdog's resume: the solver thread starts a fresh stream
@@ -83,13 +93,14 @@ class ControlNode(Node):
         self.create_subscription(JointState, s.joint_states_topic, self._on_joint_states, NEWEST_ONLY)
         self.pub_commanded = self.create_publisher(JointState, s.commanded_topic, 10)
         self.pub_info = self.create_publisher(Float64MultiArray, s.solve_info_topic, 10)
-        self.create_timer(min(0.05, s.watchdog_s / 4), self._on_watchdog_timer)
+        self.monitor = WatchdogMonitor(self.watchdog, self._on_watchdog_stale, poll_s=min(0.05, s.watchdog_s / 10))
 
         self._running = True
         self._worker = threading.Thread(target=self._worker_loop, name=f"{node_name}-solver", daemon=True)
         log.info(
             f"{self.model.name}: joints {list(self.joint_names)}; skeleton {s.skeleton_topic} (frame {s.frame_id!r}, "
-            f"normalize {s.normalize}); watchdog {s.watchdog_s} s"
+            f"normalize {s.normalize}); watchdog {s.watchdog_s} s; skeletons accepted from {self.max_age_s} s old "
+            f"to {s.max_future_stamp_s} s ahead"
         )
 
     # ------------------------------------------------------------------ executor thread
@@ -103,6 +114,14 @@ class ControlNode(Node):
             return
         if self.settings.obey_mocap_state and self.mocap_state == CALIBRATION:
             return
+        stamp_s = stamp_to_s(msg.header.stamp)
+        now_s = self.now_s()
+        if stamp_s <= 0:
+            stamp_s = now_s  # an unstamped publisher: its arrival counts as its stamp
+        verdict = self.stamp_gate.verdict(stamp_s, now_s)
+        if verdict is not None:
+            self._reject(verdict, stamp_s, now_s - stamp_s)
+            return
         now = time.monotonic()
         if self.watchdog.feed(now):
             self.get_logger().info("skeleton stream back: sending commands again" if self._ever_fed else "skeleton stream started")
@@ -110,17 +129,27 @@ class ControlNode(Node):
             if self.gripper_open is not None:
                 self.on_gripper_change(self.gripper_open)  # a change made while holding goes out now
         self._ever_fed = True
-        stamp_s = stamp_to_s(msg.header.stamp)
-        self.slot.put((frames, stamp_s if stamp_s > 0 else time.time(), now))
+        self.slot.put((frames, stamp_s, now))
 
-    def _on_watchdog_timer(self) -> None:
-        if self.watchdog.check(time.monotonic()):
-            self.slot.clear()
-            self.get_logger().warn(
-                f"watchdog: no valid skeleton on {self.settings.skeleton_topic} for {self.settings.watchdog_s} s; "
-                "holding (no commands sent) until it comes back"
-            )
-            self.on_stale()
+    def now_s(self) -> float:
+        """The node's clock (ROS time: system time, or /clock with use_sim_time), the clock of header stamps."""
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _reject(self, verdict: str, stamp_s: float, age_s: float) -> None:
+        self.counts[f"rejected_{verdict}"] += 1
+        what = f"stamped {age_s:.3f} s ago (limit {self.max_age_s} s)" if verdict == "stale" else (
+            f"stamped {-age_s:.3f} s in the future (tolerance {self.settings.max_future_stamp_s} s)")
+        self.get_logger().warn(f"rejected a skeleton {what}: no command from it", throttle_duration_sec=2.0)
+        self.pub_info.publish(solve_info(None, stamp_s, False, age_s, self.counts))
+
+    def _on_watchdog_stale(self, late_s: float) -> None:
+        """The watchdog's thread, at the deadline (``late_s`` after it)."""
+        self.slot.clear()
+        self.get_logger().warn(
+            f"watchdog: no valid skeleton on {self.settings.skeleton_topic} for {self.settings.watchdog_s} s; "
+            f"holding (no commands sent) until it comes back (noticed {1e3 * late_s:.1f} ms after the deadline)"
+        )
+        self.on_stale()
 
     def _on_gripper(self, msg: Bool) -> None:
         if self.gripper_open is not None and bool(msg.data) == self.gripper_open:
@@ -176,24 +205,43 @@ class ControlNode(Node):
         if rt is None:
             return
         result = rt.solve(self.targets(frames), t_s=self.clock.tick(time.monotonic()))
-        self.pub_info.publish(solve_info(result, stamp_s))
         if not result.ok:
             self.counts["failed"] += 1
+            self.pub_info.publish(solve_info(result, stamp_s, False, self.now_s() - stamp_s, self.counts))
             self.get_logger().warn(f"no command: {result.reason}", throttle_duration_sec=2.0)
             return
         self.counts["solved"] += 1
-        now = time.monotonic()
-        if self.watchdog.expired(now) or now - t_recv > self.settings.watchdog_s:
-            return  # the stream went stale, or this skeleton aged past the watchdog, during the solve
-        if self.send_command(result.q_rad, result):
+        if not self.can_send():
+            self.pub_info.publish(solve_info(result, stamp_s, False, self.now_s() - stamp_s, self.counts))
+            return
+        age_s = self.now_s() - stamp_s  # right before sending: a solve in flight counts
+        sent = not self._too_old(age_s, t_recv) and self.send_command(result.q_rad, result)
+        self.pub_info.publish(solve_info(result, stamp_s, sent, age_s, self.counts))
+        if sent:
             self.counts["sent"] += 1
             self.q_last_cmd = result.q_rad
             self.pub_commanded.publish(joint_state(self.joint_names, result.q_rad, s_to_stamp(stamp_s)))
             self.after_command()
 
+    def _too_old(self, age_s: float, t_recv: float) -> bool:
+        """True (and counted) when the stream went stale, or this skeleton aged past the limits, during the solve."""
+        now = time.monotonic()
+        if self.watchdog.expired(now) or now - t_recv > self.settings.watchdog_s or age_s > self.max_age_s:
+            self.counts["dropped_late"] += 1
+            self.get_logger().warn(
+                f"dropped a command: its skeleton was {age_s:.3f} s old (arrived {now - t_recv:.3f} s ago) when the "
+                f"solve ended", throttle_duration_sec=2.0)
+            return True
+        return False
+
     # ------------------------------------------------------------------ for subclasses
     def needs_joint_states(self) -> bool:
         return False
+
+    def can_send(self) -> bool:
+        """Whether a command can go out now (checked before the skeleton's age, so any waiting
+        here counts in that age). Runs on the solver thread."""
+        return True
 
     def max_step_s(self) -> float:
         """The longest time one command's velocity-limited step may cover (see CommandClock)."""
@@ -207,16 +255,18 @@ class ControlNode(Node):
         """Called on the solver thread after a command went out and was published."""
 
     def on_stale(self) -> None:
-        """The watchdog fired (executor thread)."""
+        """The watchdog fired (the watchdog's thread)."""
 
     def on_gripper_change(self, is_open: bool) -> None:
         """The operator's gripper command changed (executor thread)."""
 
     def start_solver(self) -> None:
-        """Start the solver thread; subclasses call this at the end of their constructor."""
+        """Start the solver and watchdog threads; subclasses call this at the end of their constructor."""
         self._worker.start()
+        self.monitor.start()
 
     def shutdown(self) -> None:
         self._running = False
+        self.monitor.stop()
         if self._worker.is_alive():
             self._worker.join(timeout=5.0)

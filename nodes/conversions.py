@@ -22,7 +22,14 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from ocra_torch.targets.human import HumanFrames
 
-SOLVE_INFO_FIELDS = ("ok", "loss", "eps_s", "eps_o", "eps_ee", "ee_error_m", "solve_time_s", "rate_limited", "skeleton_stamp_s")
+SOLVE_INFO_FIELDS = (
+    "ok", "loss", "eps_s", "eps_o", "eps_ee", "ee_error_m", "solve_time_s", "rate_limited", "skeleton_stamp_s",
+    # the command decision: 1 when a command went out; the skeleton's age (node clock - stamp) at
+    # that decision; since the start, skeletons rejected by their stamp and solutions dropped
+    # because their skeleton aged past the limit during the solve
+    "sent", "skeleton_age_s", "rejected_stale", "rejected_future", "dropped_late",
+)
+STAMP_COUNTS = ("rejected_stale", "rejected_future", "dropped_late")
 
 
 class BadSkeleton(ValueError):
@@ -118,17 +125,22 @@ def group_command(q_rad: np.ndarray) -> Float64MultiArray:
 
 
 # ---------------------------------------------------------------------- solve info
-def solve_info(result, skeleton_stamp_s: float) -> Float64MultiArray:
+def solve_info(result, skeleton_stamp_s: float, sent: bool, skeleton_age_s: float, counts: dict[str, int]) -> Float64MultiArray:
+    """One solve's report; ``result`` None for a skeleton rejected before solving (loss terms NaN)."""
+    nan = math.nan
     values = {
-        "ok": 1.0 if result.ok else 0.0,
-        "loss": result.loss,
-        "eps_s": result.eps_s,
-        "eps_o": result.eps_o,
-        "eps_ee": result.eps_ee,
-        "ee_error_m": result.ee_error_m,
-        "solve_time_s": result.solve_time_s,
-        "rate_limited": 1.0 if result.rate_limited else 0.0,
+        "ok": 1.0 if result is not None and result.ok else 0.0,
+        "loss": nan if result is None else result.loss,
+        "eps_s": nan if result is None else result.eps_s,
+        "eps_o": nan if result is None else result.eps_o,
+        "eps_ee": nan if result is None else result.eps_ee,
+        "ee_error_m": nan if result is None else result.ee_error_m,
+        "solve_time_s": 0.0 if result is None else result.solve_time_s,
+        "rate_limited": 1.0 if result is not None and result.rate_limited else 0.0,
         "skeleton_stamp_s": skeleton_stamp_s,
+        "sent": 1.0 if sent else 0.0,
+        "skeleton_age_s": skeleton_age_s,
+        **{k: float(counts.get(k, 0)) for k in STAMP_COUNTS},
     }
     msg = Float64MultiArray()
     msg.layout.dim = [MultiArrayDimension(label=",".join(SOLVE_INFO_FIELDS), size=len(SOLVE_INFO_FIELDS), stride=len(SOLVE_INFO_FIELDS))]

@@ -52,10 +52,11 @@ class OcraNode(ControlNode):
             return False
         return True
 
+    def can_send(self) -> bool:
+        return self._servers_ready()  # may wait for the servers: the skeleton's age is checked after it
+
     def send_command(self, q_rad: np.ndarray, result) -> bool:
         s = self.settings
-        if not self._servers_ready():
-            return False
         q_now = self.q_measured if self.q_measured is not None else self._q_last_goal
         q_now = q_rad if q_now is None else q_now
         duration = goal_duration_s(q_rad, q_now, s.goal_max_velocity_rad_s, s.min_goal_duration_s, s.round_up_goal_duration)

@@ -28,11 +28,25 @@ def _exit_after(grace_s: float, signum: int) -> None:
     os._exit(128 + signum)
 
 
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())
+
+
+def _security_hint() -> str:
+    if os.environ.get("ROS_SECURITY_ENABLE", "").lower() != "true":
+        return ""
+    return (f" (ROS_SECURITY_ENABLE=true, strategy {os.environ.get('ROS_SECURITY_STRATEGY', 'Permissive')!r}, keystore "
+            f"{os.environ.get('ROS_SECURITY_KEYSTORE', '')!r}: the node's enclave must exist in the keystore and "
+            "Fast DDS must be built with security; see docs/ros.md, Security)")
+
+
 def run(node_cls, args: list[str] | None = None, exit_grace_s: float = EXIT_GRACE_S, **node_kwargs) -> int:
     """``rclpy.init(args)``, spin ``node_cls(**node_kwargs)`` until SIGINT / SIGTERM or shutdown,
     clean up (module docstring). Returns 0, or 2 after a configuration error (bad parameter,
-    unknown robot), which is printed as one line."""
+    unknown robot, a node that rcl cannot create, e.g. a missing SROS2 enclave), which is
+    printed as one line."""
     import rclpy
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
@@ -45,17 +59,20 @@ def run(node_cls, args: list[str] | None = None, exit_grace_s: float = EXIT_GRAC
         stop.set()
         threading.Thread(target=_exit_after, args=(exit_grace_s, signum), name="exit-grace", daemon=True).start()
 
-    if threading.current_thread() is threading.main_thread():
-        previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-        rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
-    else:  # signals reach only the main thread: leave them to rclpy
-        rclpy.init(args=sys.argv if args is None else args)
     node = None
     try:
         try:
+            if threading.current_thread() is threading.main_thread():
+                previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+                rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
+            else:  # signals reach only the main thread: leave them to rclpy
+                rclpy.init(args=sys.argv if args is None else args)
             node = node_cls(**node_kwargs)
         except (ValueError, FileNotFoundError, ImportError) as exc:
             print(f"{node_cls.__name__}: error: {exc}", file=sys.stderr)
+            return 2
+        except _rclpy.RCLError as exc:  # e.g. SROS2: no enclave, bad credentials, Fast DDS without security
+            print(f"{node_cls.__name__}: error: cannot create the node: {_one_line(exc)}{_security_hint()}", file=sys.stderr)
             return 2
         # Callbacks only validate and store (the control nodes solve on a thread of their own),
         # so one executor thread suffices; rclpy's MultiThreadedExecutor costs about 5x the CPU

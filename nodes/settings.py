@@ -39,6 +39,9 @@ class ControlSettings(RobotSettings, SkeletonSettings):
     solve_info_topic: str = param("/ocra/solve_info", "std_msgs/Float64MultiArray: ok, loss terms, EE error, solve time")
     joint_states_topic: str = param("/joint_states", "sensor_msgs/JointState: the robot's measured joints (read by name)")
     watchdog_s: float = param(0.5, "no valid skeleton for this long: stop sending and hold")
+    max_skeleton_age_s: float = param(
+        0.5, "skeletons stamped longer ago than this are rejected, and no command leaves from one older than this")
+    max_future_stamp_s: float = param(0.05, "skeletons stamped more than this ahead of the node's clock are rejected (clock skew allowed)")
     loss_kind: str = param("exact", "exact | reference (SPEC section 4 as written)")
     alpha: float = param(math.nan, "shape weight (NaN = the robot config's)")
     beta: float = param(math.nan, "orientation weight (NaN = the robot config's)")
@@ -110,5 +113,6 @@ class VisualizerSettings(RobotSettings, SkeletonSettings):
     solve_info_topic: str = param("/ocra/solve_info", "loss terms and solve time")
     normalize: str = param("direction", "as the control node's: the human chain is drawn as the solver sees it")
     viewer: str = param("spawn", "spawn (native viewer) | serve (web viewer) | save (.rrd file)")
+    bind_address: str = param("127.0.0.1", "spawn / serve: the address the viewer listens on (0.0.0.0 = every interface)")
     rrd_path: str = param("", "save: the .rrd file to write")
     rate_hz: float = param(30.0, "how often the latest data is logged")

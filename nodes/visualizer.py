@@ -4,9 +4,9 @@ Draws, through ``ocra_torch.viz.recording.LiveLogger``: the human chain (the ske
 normalised as the control node does), the commanded robot (``/ocra/commanded_joints``) and
 the actual one (``/joint_states``) with the URDF meshes, the EE coloured by loss
 (good / ok / bad), the loss terms and the solve time (``/ocra/solve_info``) over time, and
-the gripper command. ``viewer``: ``spawn`` (native viewer), ``serve`` (web viewer on
-localhost) or ``save`` (``rrd_path``). At ``rate_hz`` the newest data is logged as one frame
-when something new has arrived.
+the gripper command. ``viewer``: ``spawn`` (native viewer), ``serve`` (web viewer) or
+``save`` (``rrd_path``); the viewers listen on ``bind_address`` (127.0.0.1: this machine
+only). At ``rate_hz`` the newest data is logged as one frame when something new has arrived.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ class Visualizer(Node):
 
         self.model, _ = load_robot_from(s)
         self.targets = TargetMaker(self.model.proportions(), s.normalize)
-        self.logger = LiveLogger(self.model, s.viewer, s.rrd_path or None)
+        self.logger = LiveLogger(self.model, s.viewer, s.rrd_path or None, bind_address=s.bind_address)
         self._lock = threading.Lock()
         self._latest: dict = {}
         self._new = False

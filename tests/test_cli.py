@@ -104,3 +104,70 @@ def test_parity_command_json(tmp_path, capsys):
     assert data["slsqp_sequence"]["frames_diverged_1e-6"] == 0
     assert set(data["timing"]) == {"loss_grad_ms_b1", "loss_grad_ms_b1024"}
     assert "ocra parity: rx200" in capsys.readouterr().out
+
+
+# ------------------------------------------------------------------ option ranges and devices (issue 14)
+
+
+@pytest.mark.parametrize(
+    "option, value, valid",
+    [("--chunk", "0", ">= 1"), ("--starts", "0", ">= 1"), ("--jobs", "0", ">= 1"), ("--jobs", "-3", ">= 1"),
+     ("--sweeps", "-1", ">= 0"), ("--chunk", "many", ">= 1")],
+)
+def test_retarget_option_out_of_range_is_a_usage_error(option, value, valid, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["retarget", str(tmp_path), "--out", str(tmp_path / "out"), option, value])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert f"argument {option}:" in err and valid in err and value in err
+    assert not (tmp_path / "out").exists()  # nothing ran
+
+
+def test_retarget_config_value_errors_are_one_line(tmp_path, capsys):
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text("retarget: {chunk_frames: lots}\n")
+    (tmp_path / "a.csv").write_text("t_s\n")
+    assert main(["retarget", str(tmp_path / "a.csv"), "--out", str(tmp_path / "out"), "--config", str(cfg)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"ocra retarget: error: {cfg}.retarget.chunk_frames: expected int, got str 'lots'"
+    cfg.write_text("jobs: -1\n")
+    assert main(["retarget", str(tmp_path / "a.csv"), "--out", str(tmp_path / "out"), "--config", str(cfg)]) == 2
+    assert "jobs (--jobs) must be an integer >= 1, got -1" in capsys.readouterr().err
+
+
+def _device_argv(cmd, device, tmp_path):
+    if cmd == "demo":
+        return ["demo", "--out", str(tmp_path / "demo"), "--duration", "1", "--device", device]
+    if cmd == "bench":
+        return ["bench", "--robots", "rx200", "--sections", "batch", "--batch-sizes", "1", "--device", device]
+    clip = tmp_path / "clip.csv"
+    clip.write_text("t_s\n")
+    return ["retarget", str(clip), "--out", str(tmp_path / "out"), "--device", device]
+
+
+@pytest.mark.parametrize("cmd", ["demo", "retarget", "bench"])
+@pytest.mark.parametrize("device", ["tpu", "cuda", "cuda:7", "cpu:x"])
+def test_unusable_device_is_a_one_line_error_before_any_work(cmd, device, tmp_path, capsys):
+    import torch
+
+    if device == "cuda" and torch.cuda.is_available():
+        pytest.skip("this machine has a GPU: --device cuda is usable here")
+    assert main(_device_argv(cmd, device, tmp_path)) == 2
+    out, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"ocra {cmd}: error: --device {device!r}"), err
+    assert out == ""
+    assert not (tmp_path / "demo").exists() and not (tmp_path / "out").exists()
+
+
+def test_device_error_through_the_real_command(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "ocra_torch.app.cli", *_device_argv("retarget", "tpu", tmp_path)],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert p.stderr.strip() == "ocra retarget: error: --device 'tpu' is not a device; use one of cpu, cuda (or cuda:N)"
+
+
+def test_check_device_accepts_cpu():
+    from ocra_torch.device import check_device
+
+    assert check_device("cpu") == "cpu" and check_device(" cpu ") == "cpu"

@@ -157,6 +157,50 @@ def test_launch_files_start_installed_executables_with_the_robot_yaml(launch_fil
             assert Path(params_file) == REPO / "config" / f"{robot}.yaml" and Path(params_file).is_file()
 
 
+def _hardware_launch(monkeypatch):
+    made = _stub_launch(monkeypatch, REPO)
+    ns: dict = {}
+    exec(compile((REPO / "launch" / "hardware.launch.py").read_text(), "hardware.launch.py", "exec"), ns)
+    desc = ns["generate_launch_description"]()
+    args = {a.name: a.default_value for a in desc if hasattr(a, "default_value")}
+    (opaque,) = [a for a in desc if hasattr(a, "function")]
+    return made, args, opaque.function
+
+
+def test_hardware_launch_runs_every_node_in_its_sros2_enclave(monkeypatch, tmp_path):
+    made, args, nodes = _hardware_launch(monkeypatch)
+    assert args["security"] == "false" and args["keystore"] == ""
+    nodes(args)  # security off by default: no enclave, no security environment
+    assert made and all("ros_arguments" not in n and "additional_env" not in n for n in made)
+    for exe in ("camera_tracker", "ocra_node", "visualizer"):
+        (tmp_path / "ks" / "enclaves" / "ocra" / exe).mkdir(parents=True)
+    monkeypatch.delenv("ROS_SECURITY_KEYSTORE", raising=False)
+    made.clear()
+    nodes({**args, "security": "true", "keystore": str(tmp_path / "ks")})
+    assert {n["executable"] for n in made} == {"camera_tracker", "ocra_node", "visualizer"}
+    for n in made:
+        assert n["ros_arguments"] == ["--enclave", f"/ocra/{n['executable']}"]
+        assert n["additional_env"] == {"ROS_SECURITY_ENABLE": "true", "ROS_SECURITY_STRATEGY": "Enforce",
+                                       "ROS_SECURITY_KEYSTORE": str((tmp_path / "ks").resolve())}
+    made.clear()
+    monkeypatch.setenv("ROS_SECURITY_KEYSTORE", str(tmp_path / "ks"))  # the keystore from the environment
+    nodes({**args, "security": "true", "viz": "false"})
+    assert [n["executable"] for n in made] == ["camera_tracker", "ocra_node"] and all("--enclave" in n["ros_arguments"] for n in made)
+
+
+def test_hardware_launch_security_errors_name_the_fix(monkeypatch, tmp_path):
+    made, args, nodes = _hardware_launch(monkeypatch)
+    monkeypatch.delenv("ROS_SECURITY_KEYSTORE", raising=False)
+    with pytest.raises(ValueError, match="needs keystore:=DIR"):
+        nodes({**args, "security": "true"})
+    (tmp_path / "enclaves" / "ocra" / "ocra_node").mkdir(parents=True)
+    with pytest.raises(ValueError, match=r"no enclave /ocra/camera_tracker, /ocra/visualizer; create each with `ros2 security create_enclave"):
+        nodes({**args, "security": "true", "keystore": str(tmp_path)})
+    with pytest.raises(ValueError, match="security must be true or false"):
+        nodes({**args, "security": "yes"})
+    assert made == []
+
+
 # ---------------------------------------------------------------------- installed entry points, data files
 def test_console_scripts_for_every_node():
     eps = {ep.name: ep for ep in importlib.metadata.entry_points(group="console_scripts")}

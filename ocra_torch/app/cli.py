@@ -3,10 +3,27 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from dataclasses import replace
 
 import torch
+
+
+def int_at_least(low: int):
+    """An argparse type: an integer >= ``low``; anything else is a usage error naming the range."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be an integer >= {low}, got {value}")
+        return value
+
+    parse.__name__ = f"integer >= {low}"
+    return parse
 
 
 def _add_warm_solver_arg(p: argparse.ArgumentParser) -> None:
@@ -21,12 +38,46 @@ def _add_robot_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--urdf", default=None, help="any other arm: its URDF file (needs --ee)")
     p.add_argument("--ee", default=None, help="end-effector link name (with --urdf, or to override)")
     p.add_argument("--chain", default=None, help="chain-point preset of the robot config (e.g. 'reference')")
+    _add_tool_axes_arg(p)
+
+
+def _tool_axes(text: str) -> tuple[str, str]:
+    from ..model.rotations import tool_rotation
+
+    parts = tuple(a.strip() for a in text.split(","))
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"expected APPROACH,GRASP (e.g. +z,+y), got {text!r}")
+    try:
+        tool_rotation(*parts)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return parts
+
+
+def _units_arg(text: str) -> str:
+    from ..offline.bvh import UNITS_TO_M
+
+    if text == "auto" or text in UNITS_TO_M:
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected auto, {', '.join(UNITS_TO_M)} or metres per file unit (> 0), got {text!r}")
+    return text
+
+
+def _add_tool_axes_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--tool-axes", type=_tool_axes, default=None, metavar="APPROACH,GRASP",
+                   help="the EE link axes the gripper points and closes along, e.g. +z,+y (default: the robot's; +x,+y)")
 
 
 def _load(args: argparse.Namespace, dtype=torch.float64):
     from ..robots import load_robot
 
-    return load_robot(args.robot, urdf=args.urdf, ee_link=args.ee, chain=args.chain, dtype=dtype, device=args.device)
+    return load_robot(args.robot, urdf=args.urdf, ee_link=args.ee, chain=args.chain, tool_axes=args.tool_axes, dtype=dtype,
+                      device=args.device)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -79,23 +130,27 @@ def cmd_retarget(args: argparse.Namespace) -> int:
     from ..offline.runner import load_offline_config, run_batch
 
     cfg = load_offline_config(
-        args.config, robot=args.robot, urdf=args.urdf, ee_link=args.ee, device=args.device, jobs=args.jobs,
+        args.config, robot=args.robot, urdf=args.urdf, ee_link=args.ee, tool_axes=args.tool_axes, device=args.device, jobs=args.jobs,
         ray_address=args.ray, loss_kind=args.loss,
     )
     if args.force:
         cfg = replace(cfg, force=True)
+    if args.debug:
+        cfg = replace(cfg, debug=True)
     r = cfg.retarget
     if args.mode:
         r = replace(r, mode=args.mode)
     if args.timing:
         r = replace(r, sequence=replace(r.sequence, timing=args.timing))
-    if args.chunk:
+    if args.chunk is not None:
         r = replace(r, chunk_frames=args.chunk)
-    if args.starts:
+    if args.starts is not None:
         r = replace(r, multistart=replace(r.multistart, num_starts=args.starts))
     if args.sweeps is not None:
         r = replace(r, sweeps=args.sweeps)
     inp = cfg.input if args.side is None else replace(cfg.input, side=args.side)
+    if args.units is not None:
+        inp = replace(inp, units=args.units)
     outs = cfg.outputs
     if args.no_rrd:
         outs = replace(outs, rrd=False)
@@ -118,6 +173,7 @@ def cmd_live(args: argparse.Namespace) -> int:
     live = LiveConfig(
         source=args.source,
         viewer=args.viewer,
+        viewer_bind=args.viewer_bind,
         rrd_path=args.rrd,
         side=args.side,
         realtime=not args.fast,
@@ -154,6 +210,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robot", default=None, help="built-in robot name or robot YAML file (default: rx200)")
     p.add_argument("--urdf", default=None, help="any other arm: its URDF file (needs --ee)")
     p.add_argument("--ee", default=None, help="end-effector link name (with --urdf)")
+    _add_tool_axes_arg(p)
     p.add_argument("--out", required=True, help="output folder (one sub-folder per input)")
     p.add_argument("--mode", choices=("sequence", "multistart", "per-frame"), default=None, help="default: sequence")
     p.add_argument(
@@ -161,20 +218,23 @@ def build_parser() -> argparse.ArgumentParser:
         help="sequence mode: keep the clip's clock (source, default) or slow it where the robot needs longer (retime)",
     )
     p.add_argument("--device", default=None, help="torch device (cpu, cuda)")
-    p.add_argument("--jobs", type=int, default=None, help="parallel worker processes (default 1)")
+    p.add_argument("--jobs", type=int_at_least(1), default=None, help="parallel worker processes, >= 1 (default 1)")
     p.add_argument("--ray", default=None, metavar="ADDRESS", help="fan the inputs out over a Ray cluster ('local' starts one)")
     p.add_argument("--config", default=None, help="YAML file of OfflineConfig settings (command-line options win)")
     p.add_argument("--side", choices=("right", "left"), default=None, help="which arm of the recording (default right)")
+    p.add_argument("--units", type=_units_arg, default=None, metavar="auto|cm|m|mm|inch|M",
+                   help="BVH units: auto (from the arm's lengths, the default), a name, or metres per file unit")
     p.add_argument("--loss", choices=("exact", "reference"), default=None, help="loss variant (default: the robot's, exact)")
-    p.add_argument("--chunk", type=int, default=None, help="frames solved at once (default 1024)")
-    p.add_argument("--starts", type=int, default=None, help="multi-start K (default 8)")
-    p.add_argument("--sweeps", type=int, default=None,
-                   help="multistart mode: up to N propagation sweeps along each chunk after the multi-start (default 0; CPU)")
+    p.add_argument("--chunk", type=int_at_least(1), default=None, help="frames solved at once, >= 1 (default 1024)")
+    p.add_argument("--starts", type=int_at_least(1), default=None, help="multi-start K, >= 1 (default 8)")
+    p.add_argument("--sweeps", type=int_at_least(0), default=None,
+                   help="multistart mode: up to N >= 0 propagation sweeps along each chunk after the multi-start (default 0; CPU)")
     p.add_argument("--no-rrd", action="store_true", help="do not write the rerun recording")
     p.add_argument("--no-plot", action="store_true", help="do not write the PNG plot")
     p.add_argument("--bag", action="store_true", help="also write a rosbag2 of sensor_msgs/JointState")
-    p.add_argument("--force", action="store_true", help="redo inputs whose outputs are already complete")
+    p.add_argument("--force", action="store_true", help="redo inputs whose outputs are already complete (their own folders only)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--debug", action="store_true", help="print the traceback of each failed input")
     p.set_defaults(func=cmd_retarget)
 
     p = sub.add_parser("live", help="camera/video/synthetic arm -> tracker -> retargeter -> rerun viewer, no ROS")
@@ -182,6 +242,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--source", default="webcam", help="synthetic | webcam | webcam:N | oakd | oakd:rgb | VIDEO | images")
     p.add_argument("--viewer", choices=("spawn", "serve", "save"), default="spawn", help="native viewer, web viewer, or --rrd file")
     p.add_argument("--rrd", default=None, help="with --viewer save: the .rrd file to write")
+    p.add_argument("--viewer-bind", default="127.0.0.1", metavar="IP",
+                   help="spawn/serve: the address the viewer listens on (default 127.0.0.1, this machine only; 0.0.0.0 = every interface)")
     p.add_argument("--side", choices=("right", "left"), default="right", help="the operator's arm (default right)")
     p.add_argument("--fast", action="store_true", help="video/synthetic: as fast as possible, not at the source's pace")
     p.add_argument("--calibrate", action=argparse.BooleanOptionalAction, default=None, help="T-pose first (default: cameras only)")
@@ -243,8 +305,12 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
+        if args.command in ("demo", "bench"):  # retarget checks its device (maybe from --config) in run_batch
+            from ..device import check_device
+
+            args.device = check_device(args.device)
         return args.func(args)
-    except (ValueError, FileNotFoundError) as exc:
+    except (ValueError, OSError) as exc:  # FileNotFoundError, PermissionError, ...: the OS's message
         print(f"ocra {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

@@ -32,6 +32,7 @@ CAMERA_SOURCES = ("webcam", "oakd")
 class LiveConfig:
     source: str = "webcam"  # synthetic | webcam | webcam:N | oakd | oakd:rgb | a video file | images
     viewer: str = "spawn"  # spawn | serve | save (LiveLogger modes)
+    viewer_bind: str = "127.0.0.1"  # spawn / serve: the viewer's listening address (0.0.0.0: every interface)
     rrd_path: str | None = None  # save: the .rrd file
     side: str = "right"
     normalize: str = "direction"
@@ -119,7 +120,7 @@ def run_live(
     if logger is None:
         from ..viz.recording import LiveLogger
 
-        logger = LiveLogger(model, cfg.viewer, cfg.rrd_path, instances=("commanded",))
+        logger = LiveLogger(model, cfg.viewer, cfg.rrd_path, instances=("commanded",), bind_address=cfg.viewer_bind)
     targets = TargetMaker(model.proportions(), cfg.normalize)
     rt = Retargeter(model, loss, retarget)
     frames = tracked = commanded = 0

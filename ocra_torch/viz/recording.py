@@ -40,6 +40,8 @@ from .robot_assets import RobotAsset, log_robot
 
 APPLICATION_ID = "ocra-torch"
 LIVE_MODES = ("spawn", "serve", "save")
+LOOPBACK = "127.0.0.1"  # the viewers' default bind address: nothing off this machine can connect
+ALL_INTERFACES = ("0.0.0.0", "::")
 
 
 # ---------------------------------------------------------------------------- emitters
@@ -240,14 +242,47 @@ def _rerun_binary() -> str:
     raise FileNotFoundError("the rerun viewer binary (rerun_cli/rerun from rerun-sdk) was not found; reinstall rerun-sdk")
 
 
-def _port_open(port: int) -> bool:
-    with socket.socket() as s:
-        s.settimeout(0.2)
-        return s.connect_ex(("127.0.0.1", port)) == 0
+def connect_address(bind_address: str) -> str:
+    """The address to reach a server bound to ``bind_address`` from this machine."""
+    return LOOPBACK if bind_address in ALL_INTERFACES else bind_address
 
 
-def _wait_for_port(proc: subprocess.Popen, port: int, log_file, timeout_s: float = 20.0) -> None:
-    """Wait until 127.0.0.1:port accepts connections; raise with the server's output if it exits."""
+def _url_host(address: str) -> str:
+    return f"[{address}]" if ":" in address else address
+
+
+def check_bind_address(bind_address: str) -> str:
+    """``bind_address`` when it is an IP address; a ValueError naming it otherwise."""
+    import ipaddress
+
+    try:
+        ipaddress.ip_address(bind_address)
+    except ValueError:
+        raise ValueError(f"viewer bind address must be an IP address such as {LOOPBACK} (loopback only, the default) "
+                         f"or 0.0.0.0 (every interface), got {bind_address!r}") from None
+    return bind_address
+
+
+def spawn_command(port: int, bind_address: str = LOOPBACK) -> list[str]:
+    """The native viewer's command line, its gRPC server on ``bind_address``:``port``."""
+    return [_rerun_binary(), "--bind", bind_address, "--port", str(port), "--expect-data-soon"]
+
+
+def serve_command(grpc_port: int, web_port: int, bind_address: str = LOOPBACK) -> list[str]:
+    """The web viewer's command line: its gRPC and HTTP servers on ``bind_address``."""
+    return [_rerun_binary(), "--serve-web", "--bind", bind_address, "--port", str(grpc_port), "--web-viewer-port", str(web_port)]
+
+
+def _port_open(port: int, host: str = LOOPBACK) -> bool:
+    try:
+        with socket.create_connection((host, port), timeout=0.2):
+            return True
+    except OSError:
+        return False
+
+
+def _wait_for_port(proc: subprocess.Popen, port: int, log_file, timeout_s: float = 20.0, host: str = LOOPBACK) -> None:
+    """Wait until host:port accepts connections; raise with the server's output if it exits."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if proc.poll() is not None:
@@ -258,11 +293,11 @@ def _wait_for_port(proc: subprocess.Popen, port: int, log_file, timeout_s: float
                 f"display (use mode='serve' or 'save')? Pass another grpc_port / web_port. "
                 f"Its output: {err.strip()[-500:]}"
             )
-        if _port_open(port):
+        if _port_open(port, host):
             return
         time.sleep(0.1)
     proc.terminate()
-    raise RuntimeError(f"the rerun viewer did not listen on 127.0.0.1:{port} within {timeout_s} s")
+    raise RuntimeError(f"the rerun viewer did not listen on {host}:{port} within {timeout_s} s")
 
 
 class LiveLogger:
@@ -270,10 +305,12 @@ class LiveLogger:
 
     ``mode``: ``"spawn"`` connects to the native viewer on this machine (port ``grpc_port``,
     default 9876), starting it if none is running (it stays open after :meth:`close`);
-    ``"serve"`` starts a ``rerun --serve-web`` process bound to 127.0.0.1 only: a gRPC
-    server (``grpc_port``, default 9876; :attr:`url`, for ``rerun --connect URL``) and a web
-    viewer (``web_port``, default 9090; open :attr:`web_url` in a browser), stopped by
-    :meth:`close`; ``"save"`` streams to ``path`` through a temporary file in the same
+    ``"serve"`` starts a ``rerun --serve-web`` process: a gRPC server (``grpc_port``, default
+    9876; :attr:`url`, for ``rerun --connect URL``) and a web viewer (``web_port``, default
+    9090; open :attr:`web_url` in a browser), stopped by :meth:`close`. The viewers this
+    starts listen on ``bind_address``: 127.0.0.1 by default (nothing off this machine can
+    connect; the bundled rerun's own default is every interface); ``"0.0.0.0"`` opens them
+    to the network. A viewer already listening on the port in 'spawn' mode is used as it is. ``"save"`` streams to ``path`` through a temporary file in the same
     folder, renamed onto ``path`` by :meth:`close`.
     ``instances`` picks the robot copies drawn (commanded, and actual when given).
     """
@@ -290,6 +327,7 @@ class LiveLogger:
         web_port: int | None = None,
         open_browser: bool = False,
         application_id: str = APPLICATION_ID,
+        bind_address: str = LOOPBACK,
     ) -> None:
         if mode not in LIVE_MODES:
             raise ValueError(f"LiveLogger mode must be one of {LIVE_MODES}, got {mode!r}")
@@ -298,6 +336,7 @@ class LiveLogger:
         unknown = set(instances) - set(layout.ROBOT_INSTANCES)
         if unknown or not instances:
             raise ValueError(f"instances must be a non-empty subset of {layout.ROBOT_INSTANCES}, got {tuple(instances)}")
+        self.bind_address = check_bind_address(bind_address)
         self.model, self.cfg, self.mode = model, cfg, mode
         self.instances = tuple(instances)
         self.path = Path(path) if path is not None else None
@@ -333,40 +372,39 @@ class LiveLogger:
             self._serve(grpc_port or 9876, web_port or 9090, open_browser)
 
     def _spawn(self, port: int) -> None:
-        """Connect to the native viewer listening on 127.0.0.1:port, starting one if none is.
+        """Connect to the native viewer listening on port, starting one (on ``bind_address``) if none is.
 
         The viewer is the binary that rerun-sdk ships, found without relying on PATH (a venv
         used without activation has its ``rerun`` off PATH, where ``rr.spawn`` looks). It is
         started detached and keeps running after :meth:`close`, like ``rr.spawn``.
         """
-        if not _port_open(port):
+        host = connect_address(self.bind_address)
+        if not _port_open(port, host):
             log_file = tempfile.TemporaryFile()
             proc = subprocess.Popen(
-                [_rerun_binary(), "--port", str(port), "--expect-data-soon"],
+                spawn_command(port, self.bind_address),
                 stdin=subprocess.DEVNULL, stdout=log_file, stderr=subprocess.STDOUT, start_new_session=True,
             )  # fmt: skip
-            _wait_for_port(proc, port, log_file)
+            _wait_for_port(proc, port, log_file, host=host)
             log_file.close()
-        self.url = f"rerun+http://127.0.0.1:{port}/proxy"
+        self.url = f"rerun+http://{_url_host(host)}:{port}/proxy"
         self.rec.connect_grpc(self.url)
 
     def _serve(self, grpc_port: int, web_port: int, open_browser: bool) -> None:
-        """Host the web viewer and its gRPC server on 127.0.0.1 (a ``rerun --serve-web`` process), then connect.
+        """Host the web viewer and its gRPC server on ``bind_address`` (a ``rerun --serve-web`` process), then connect.
 
         The SDK's in-process web server binds every interface; the viewer binary's
-        ``--bind`` keeps both servers on localhost.
+        ``--bind`` sets the address of both servers.
         """
-        cmd = [
-            _rerun_binary(), "--serve-web", "--bind", "127.0.0.1",
-            "--port", str(grpc_port), "--web-viewer-port", str(web_port),
-        ]  # fmt: skip
+        host = connect_address(self.bind_address)
         log_file = tempfile.TemporaryFile()  # not a pipe: an unread pipe would block a chatty server
-        self._server = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log_file, stderr=subprocess.STDOUT)
-        _wait_for_port(self._server, grpc_port, log_file)
-        log_file.close()
+        self._server = subprocess.Popen(serve_command(grpc_port, web_port, self.bind_address),
+                                        stdin=subprocess.DEVNULL, stdout=log_file, stderr=subprocess.STDOUT)
         self._finalizer = weakref.finalize(self, _terminate, self._server)  # also at interpreter exit
-        self.url = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
-        self.web_url = f"http://127.0.0.1:{web_port}/?url={urllib.parse.quote(self.url, safe='')}"
+        _wait_for_port(self._server, grpc_port, log_file, host=host)
+        log_file.close()
+        self.url = f"rerun+http://{_url_host(host)}:{grpc_port}/proxy"
+        self.web_url = f"http://{_url_host(host)}:{web_port}/?url={urllib.parse.quote(self.url, safe='')}"
         self.rec.connect_grpc(self.url)
         if open_browser:
             import webbrowser
