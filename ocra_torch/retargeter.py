@@ -197,7 +197,8 @@ class Retargeter:
         problems = [what for what, mask in packed_problems(tgt, self.cfg.plausibility) if mask]
         if problems:
             return self._fail(f"invalid input: {problems[0]}", t0)
-        dist = float(np.linalg.norm(tgt[PACKED_SLICES["p_hand_m"]] - self._p_shoulder0))
+        d = tgt[PACKED_SLICES["p_hand_m"]] - self._p_shoulder0
+        dist = math.sqrt(float(d @ d))
         if not dist <= self._reach_limit_m:
             return self._fail(f"unreachable: hand {dist:.3f} m from the robot shoulder, reach {self._arm.reach_m:.3f} m", t0)
         if target.p_hand_m.dtype != torch.float64 or target.p_hand_m.device.type != "cpu":

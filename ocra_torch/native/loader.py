@@ -22,6 +22,7 @@ MODULE = __name__.rpartition(".")[0] + "._kernel"
 _REBUILD = "reinstall with a C compiler (gcc) present: pip install -e . (scripts/dev.sh does it)"
 
 _LOCK = threading.Lock()
+_LAYOUT_ROOM = 256  # ints for ocra_layout's answer; today's layout is kernel_layout(), 11 ints
 _LIB: ctypes.CDLL | None = None
 _ERROR: str | None = None
 
@@ -68,11 +69,14 @@ def _load() -> ctypes.CDLL:
     except (OSError, AttributeError) as exc:
         raise RuntimeError(f"cannot load the native kernel {path} ({exc}); rebuild it: {_REBUILD}") from exc
     want = kernel_layout()
-    got = np.zeros(len(want), dtype=np.int32)
+    # room for a newer library's longer layout (it writes all of its own): a mismatch is then
+    # this error, never a write past the buffer
+    got = np.full(_LAYOUT_ROOM, -1, dtype=np.int32)
     lib.ocra_layout(got.ctypes.data_as(_iptr))
-    if tuple(int(v) for v in got) != want:
+    if tuple(int(v) for v in got[: len(want)]) != want or got[len(want)] != -1:
         raise RuntimeError(
-            f"the native kernel {path} is out of date (array layout {tuple(got)}, this package expects {want}); "
+            f"the native kernel {path} is out of date (array layout {tuple(int(v) for v in got[got != -1])}, this package "
+            f"expects {want}); "
             f"rebuild it: {_REBUILD}"
         )
     return lib

@@ -97,6 +97,5 @@ class WarmLbfgs:
         q, cmd, out, it, limited = self._kernel.run(
             packed, q0_rad, START_MARGIN, self.cfg.max_iter, None if no_limit else q_last_rad, -1.0 if no_limit else dt_s
         )
-        f = float(out[0])
-        terms = (float(out[1]), float(out[2]), float(out[3]), float(out[4]), float(out[5]))
-        return WarmStepResult(q, cmd, f, math.isfinite(f) and bool(np.isfinite(q).all()), it, limited, terms)
+        f, *terms = out.tolist()  # WARM_FIELDS: the loss at the solution, then the command's terms
+        return WarmStepResult(q, cmd, f, math.isfinite(f) and math.isfinite(float(q.sum())), it, limited, tuple(terms))

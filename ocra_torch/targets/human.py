@@ -6,6 +6,7 @@ orientation is a unit quaternion (x, y, z, w). Every field has shape ``(*batch, 
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, replace
 
@@ -81,18 +82,35 @@ def packed_problems(x: np.ndarray, plausible: ArmPlausibility = DEFAULT_PLAUSIBI
         qn2 = (qt * qt).sum(-1)
         far = np.abs(x[..., 0:9]).max(-1) > plausible.max_abs_position_m
     lo, hi = plausible.min_segment_m, plausible.max_segment_m
+    what = _problem_texts(plausible)
     return [
-        ("a non-finite (NaN or inf) value", ~finite),
-        (f"a position more than {plausible.max_abs_position_m:g} m from the origin", far & finite),
-        (f"a zero-length upper arm (shoulder-elbow < {lo:g} m)", upper2 < lo * lo),
-        (f"a zero-length forearm (elbow-hand < {lo:g} m)", fore2 < lo * lo),
+        (what[0], ~finite),
+        (what[1], far & finite),
+        (what[2], upper2 < lo * lo),
+        (what[3], fore2 < lo * lo),
         # an inf coordinate is also "far", so ~far leaves non-finite frames to the first entry
-        (f"an implausibly long upper arm (shoulder-elbow > {hi:g} m; positions must be metres)", (upper2 > hi * hi) & ~far),
-        (f"an implausibly long forearm (elbow-hand > {hi:g} m; positions must be metres)", (fore2 > hi * hi) & ~far),
-        ("a zero hand quaternion", qn2 < 1e-18),
-        (f"an unnormalised hand quaternion (|norm - 1| > {QUAT_NORM_TOL})",
-         ((qn2 > (1 + QUAT_NORM_TOL) ** 2) | (qn2 < (1 - QUAT_NORM_TOL) ** 2)) & (qn2 >= 1e-18)),
+        (what[4], (upper2 > hi * hi) & ~far),
+        (what[5], (fore2 > hi * hi) & ~far),
+        (what[6], qn2 < 1e-18),
+        (what[7], ((qn2 > (1 + QUAT_NORM_TOL) ** 2) | (qn2 < (1 - QUAT_NORM_TOL) ** 2)) & (qn2 >= 1e-18)),
     ]
+
+
+@functools.lru_cache(maxsize=16)
+def _problem_texts(plausible: ArmPlausibility) -> tuple[str, ...]:
+    """The descriptions of :func:`packed_problems`, in its order (built once per limits: this
+    runs on every live frame)."""
+    lo, hi = plausible.min_segment_m, plausible.max_segment_m
+    return (
+        "a non-finite (NaN or inf) value",
+        f"a position more than {plausible.max_abs_position_m:g} m from the origin",
+        f"a zero-length upper arm (shoulder-elbow < {lo:g} m)",
+        f"a zero-length forearm (elbow-hand < {lo:g} m)",
+        f"an implausibly long upper arm (shoulder-elbow > {hi:g} m; positions must be metres)",
+        f"an implausibly long forearm (elbow-hand > {hi:g} m; positions must be metres)",
+        "a zero hand quaternion",
+        f"an unnormalised hand quaternion (|norm - 1| > {QUAT_NORM_TOL})",
+    )
 
 
 @dataclass(frozen=True)
