@@ -10,7 +10,7 @@ the file and the line / frame / message.
 
 from __future__ import annotations
 
-import warnings
+import logging
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -18,6 +18,8 @@ import numpy as np
 import torch
 
 from ..targets.human import HumanFrames
+
+_LOG = logging.getLogger(__name__)
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
 INPUT_KINDS = ("bvh", "bag", "csv", "npz", "video")
@@ -81,8 +83,8 @@ def _units(units: str) -> str | float:
 
 
 def arm_warnings(frames: HumanFrames) -> tuple[str, ...]:
-    """A warning (also through ``warnings``) when the read arm's segments (medians over the valid
-    frames) are not a human's (``bvh.HUMAN_SEGMENT_RANGE_M``): wrong units, or a wrong joint."""
+    """A warning (in the clip's notes, and logged) when the read arm's segments (medians over the
+    valid frames) are not a human's (``bvh.HUMAN_SEGMENT_RANGE_M``): wrong units, or a wrong joint."""
     from .bvh import HUMAN_SEGMENT_RANGE_M
 
     valid = frames.valid_mask()
@@ -96,7 +98,7 @@ def arm_warnings(frames: HumanFrames) -> tuple[str, ...]:
         return ()
     msg = (f"warning: implausible human arm: upper arm {upper:.3f} m, forearm {fore:.3f} m (a human's are {lo}-{hi} m); "
            "check the units (--units) and the joint map")  # fmt: skip
-    warnings.warn(msg, stacklevel=3)
+    _LOG.warning(msg)
     return (msg,)
 
 

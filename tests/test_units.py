@@ -3,7 +3,7 @@ when the read arm is not a human's."""
 
 from __future__ import annotations
 
-import warnings
+import logging
 from pathlib import Path
 
 import pytest
@@ -71,13 +71,12 @@ def test_a_file_whose_units_no_name_fits_is_an_error_that_names_the_lengths(tmp_
     assert upper == pytest.approx(0.30, rel=1e-4)
 
 
-def test_wrong_explicit_units_warn_of_an_implausible_arm(tmp_path):
+def test_wrong_explicit_units_warn_of_an_implausible_arm(tmp_path, caplog):
     p = arm_bvh(tmp_path, 100.0)  # centimetres read as inches: a 0.76 m upper arm
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
+    with caplog.at_level(logging.WARNING, logger="ocra_torch.offline.inputs"):
         clip = load_clip(p, InputConfig(units="inch"), joint_map=JOINTS)
     assert any("implausible human arm" in n and "--units" in n for n in clip.notes)
-    assert any("implausible human arm" in str(w.message) for w in caught)
+    assert any("implausible human arm" in r.getMessage() for r in caplog.records)
     ok = load_clip(p, InputConfig(units="cm"), joint_map=JOINTS)
     assert not any("implausible" in n for n in ok.notes)
 
