@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from test_nodes_harness import run_driver  # noqa: E402
+from test_nodes_harness import run_driver, stop_process, stop_spinning  # noqa: E402
 
 MIN_GOAL_S = 0.3
 # Times from the moment the node and fake_skeleton_pub are both up:
@@ -217,16 +217,8 @@ def driver(out_path: str) -> None:
             if p is not None and p.poll() is None:
                 p.terminate()
                 p.wait(10)
-        if node_proc.poll() is None:
-            node_proc.send_signal(signal.SIGINT)
-            try:
-                node_proc.wait(20)
-            except subprocess.TimeoutExpired:
-                node_proc.kill()
-        for e, t in zip(executors, spins):
-            e.shutdown()
-            t.join(5.0)
-        rclpy.try_shutdown()
+        stop_process(node_proc, signal.SIGINT, 20.0)
+        stop_spinning(executors, spins)
     node_rec = json.loads(node_json.read_text())
     t0 = state["t0"]
     for key in ("arm_built", "grip_built"):

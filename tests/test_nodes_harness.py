@@ -93,6 +93,27 @@ def run_driver(test_file: str, out_json: Path, *args: str, timeout_s: float = 24
     return data
 
 
+def stop_process(proc: subprocess.Popen, sig: int = signal.SIGTERM, wait_s: float = 10.0) -> int:
+    """Drivers: end a process they started (``sig``, then SIGKILL after ``wait_s``); its exit code."""
+    if proc.poll() is None:
+        proc.send_signal(sig)
+        try:
+            proc.wait(wait_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    return proc.wait()
+
+
+def stop_spinning(executors, spins) -> None:
+    """Drivers: shut down their rclpy executors, join the threads spinning them, end rclpy."""
+    import rclpy
+
+    for executor, spin in zip(executors, spins):
+        executor.shutdown()
+        spin.join(5.0)
+    rclpy.try_shutdown()
+
+
 def venv_script(name: str) -> str:
     """A console script installed beside this Python (the nodes' entry points)."""
     path = Path(sys.executable).parent / name

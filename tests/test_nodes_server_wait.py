@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from test_nodes_harness import run_driver  # noqa: E402
+from test_nodes_harness import run_driver, stop_process, stop_spinning  # noqa: E402
 
 SERVERS_AFTER_S = 1.5  # after the node's "waiting up to ... for the action server"
 RUN_S = 5.0
@@ -92,15 +92,8 @@ def driver(out_path: str) -> None:
     finally:
         fake.terminate()
         fake.wait(10)
-        if node_proc.poll() is None:
-            node_proc.send_signal(signal.SIGINT)
-            try:
-                node_proc.wait(20)
-            except subprocess.TimeoutExpired:
-                node_proc.kill()
-        executor.shutdown()
-        spin.join(5.0)
-        rclpy.try_shutdown()
+        stop_process(node_proc, signal.SIGINT, 20.0)
+        stop_spinning([executor], [spin])
     rec["counts"] = json.loads(node_json.read_text())["counts"]
     Path(out_path).write_text(json.dumps(rec))
 

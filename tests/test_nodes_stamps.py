@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from test_nodes_harness import REPO, run_driver  # noqa: E402
+from test_nodes_harness import REPO, run_driver, stop_process, stop_spinning  # noqa: E402
 from test_nodes_sim import fk_skeleton, joint_motion  # noqa: E402
 
 FPS = 30.0
@@ -188,14 +188,8 @@ def driver(out_path: str) -> None:
         rec["phases"] = phases
         time.sleep(0.5)
     finally:
-        node_proc.terminate()
-        try:
-            node_proc.wait(10)
-        except subprocess.TimeoutExpired:
-            node_proc.kill()
-        executor.shutdown()
-        spin.join(5.0)
-        rclpy.try_shutdown()
+        stop_process(node_proc)
+        stop_spinning([executor], [spin])
     rec["node_exit"] = node_proc.returncode
     Path(out_path).write_text(json.dumps(rec))
 
