@@ -115,6 +115,7 @@ UNITS_TO_M: dict[str, float] = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.025
 #: this range (the nearest to a 0.3 m upper arm where two do); outside it a read arm is implausible.
 HUMAN_SEGMENT_RANGE_M = (0.15, 0.5)
 _TYPICAL_UPPER_ARM_M = 0.3
+_LENGTH_SAMPLE_FRAMES = 64
 
 _ARM_KEYS = ("right_shoulder", "right_elbow", "right_wrist", "left_shoulder", "left_elbow", "left_wrist")
 
@@ -597,7 +598,9 @@ def _resolve_joint_map(motion: BvhMotion, joint_map) -> tuple[dict[str, str], st
 
 
 def arm_segment_lengths(motion: BvhMotion, side: str = "right", joint_map: str | dict | None = None) -> tuple[float, float]:
-    """The ``side`` upper arm and forearm lengths in file units (medians over the frames)."""
+    """The ``side`` upper arm and forearm lengths in file units: medians over at most
+    :data:`_LENGTH_SAMPLE_FRAMES` evenly spaced frames (bones are rigid; this runs before
+    :func:`arm_frames` does the full FK of every frame, and must not repeat it)."""
     jm, _ = _resolve_joint_map(motion, joint_map)
     keys = [f"{side}_shoulder", f"{side}_elbow", f"{side}_wrist"]
     missing = [k for k in keys if k not in jm]
@@ -605,10 +608,10 @@ def arm_segment_lengths(motion: BvhMotion, side: str = "right", joint_map: str |
         raise BvhError(f"{motion.path}: joint_map lacks the key(s) {', '.join(missing)}")
     _check_joints_present(motion, jm, keys)
     s, e, w = (motion.joint_index(jm[k]) for k in keys)
-    G = motion.global_transforms()
-    if len(G) == 0:
+    if motion.n_frames == 0:
         return math.nan, math.nan
-    p = G[:, :, :3, 3]
+    step = max(1, -(-motion.n_frames // _LENGTH_SAMPLE_FRAMES))
+    p = motion.with_values(motion.values[::step]).global_transforms()[:, :, :3, 3]
     upper = float(np.median(np.linalg.norm(p[:, e] - p[:, s], axis=-1)))
     fore = float(np.median(np.linalg.norm(p[:, w] - p[:, e], axis=-1)))
     return upper, fore
@@ -632,7 +635,8 @@ def detect_units(motion: BvhMotion, side: str = "right", joint_map: str | dict |
     return min(fits, key=lambda f: abs(math.log(upper * f[1] / _TYPICAL_UPPER_ARM_M)))
 
 
-def _units_scale(units) -> float:
+def units_scale(units) -> float:
+    """Metres per file unit of ``units`` (a name of :data:`UNITS_TO_M` or a positive number)."""
     if isinstance(units, str):
         if units not in UNITS_TO_M:
             raise ValueError(f"units must be one of {', '.join(UNITS_TO_M)} or a positive float, got {units!r}")
@@ -735,7 +739,7 @@ def arm_frames(
     if body_frame not in ("torso", "fixed"):
         raise ValueError(f"body_frame must be 'torso' or 'fixed', got {body_frame!r}")
     A = file_to_robot_axes(up_axis)
-    scale = detect_units(motion, side, joint_map)[1] if units == "auto" else _units_scale(units)
+    scale = detect_units(motion, side, joint_map)[1] if units == "auto" else units_scale(units)
     jm, preset = _resolve_joint_map(motion, joint_map)
     if hand_back_axis is None and preset is not None:
         hand_back_axis = HAND_BACK_AXES.get(preset, {}).get(side)

@@ -75,7 +75,8 @@ def input_kind(path: str | Path) -> str:
     )
 
 
-def _units(units: str) -> str | float:
+def parse_units(units: str) -> str | float:
+    """``units`` as ``arm_frames`` takes it: a number of metres per unit, or the name as it is."""
     try:
         return float(units)
     except ValueError:
@@ -120,7 +121,7 @@ def load_clip(path: str | Path, cfg: InputConfig | None = None, **overrides) -> 
         from .bvh import arm_frames, detect_units, read_bvh
 
         motion = read_bvh(p)
-        units, notes = _units(cfg.units), ()
+        units, notes = parse_units(cfg.units), ()
         if units == "auto":
             name, units = detect_units(motion, cfg.side, cfg.joint_map)
             notes = (f"units: {name} (detected from the arm's segment lengths; --units to override)",)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from dataclasses import replace
 
@@ -55,16 +54,15 @@ def _tool_axes(text: str) -> tuple[str, str]:
 
 
 def _units_arg(text: str) -> str:
-    from ..offline.bvh import UNITS_TO_M
+    from ..offline.bvh import units_scale
+    from ..offline.inputs import parse_units
 
-    if text == "auto" or text in UNITS_TO_M:
-        return text
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected auto, {', '.join(UNITS_TO_M)} or metres per file unit (> 0), got {text!r}")
+    value = parse_units(text)
+    if value != "auto":
+        try:
+            units_scale(value)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(f"{exc} (or auto)") from None
     return text
 
 
