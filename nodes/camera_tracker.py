@@ -3,8 +3,9 @@
 Frame source ``source`` (OAK-D with depth aligned to RGB, webcam, video file, images); the
 per-frame logic is ``ocra_torch.tracking.ArmTracker`` (calibration, axes, depth correction,
 hand frame, pinch). Each tracked frame is normalised to the robot's proportions
-(``normalize``) and published: the skeleton (only while TRACKING), the gripper Bool (every
-frame once tracking) and the state String (every frame). ``preview`` opens a window with the
+(``normalize``), without the robot's workspace map (the control node that receives it applies
+the map, once, when it normalises; docs/robots.md), and published: the skeleton (only while
+TRACKING), the gripper Bool (every frame once tracking) and the state String (every frame). ``preview`` opens a window with the
 skeleton drawn (keys: c = calibrate again, q = quit).
 """
 
@@ -19,7 +20,7 @@ from geometry_msgs.msg import PoseArray
 from rclpy.node import Node
 from std_msgs.msg import Bool, String
 
-from ocra_torch.targets.normalize import NormalizeConfig, normalize_to_robot
+from ocra_torch.targets.normalize import IDENTITY, NormalizeConfig, normalize_to_robot
 from ocra_torch.tracking import (
     ArmTracker,
     CalibrationConfig,
@@ -57,7 +58,8 @@ class CameraTracker(Node):
             raise ValueError(f"normalize must be direction, uniform or metric, got {s.normalize!r}")
         self.model, _ = load_robot_from(s)
         self.arm = self.model.proportions()
-        self.norm = NormalizeConfig(s.normalize)
+        # no workspace map here: the control node's normalisation applies it (twice would turn the arm twice)
+        self.norm = NormalizeConfig(s.normalize, workspace=IDENTITY)
         self.tracker = ArmTracker(tracker_config(s))
         self.source = open_source(s.source, realtime=s.realtime, loop=s.loop_video, fps=s.image_fps)
         self.pub_skeleton = self.create_publisher(PoseArray, s.skeleton_topic, 10)

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from ocra_torch.targets.human import HumanFrames
-from ocra_torch.targets.normalize import NormalizeConfig, normalize_to_robot, within_reach
+from ocra_torch.targets.normalize import IDENTITY, NormalizeConfig, normalize_to_robot, within_reach
 from ocra_torch.model.robot import ArmProportions
 from ocra_torch.robots import load_robot
 
@@ -16,7 +16,8 @@ F64 = torch.float64
 
 @pytest.fixture(scope="module", params=["rx200", "panda"])
 def arm(request) -> ArmProportions:
-    model, _ = load_robot(request.param)
+    # the modes themselves, without the robot's workspace map (tests/test_workspace.py tests that)
+    model, _ = load_robot(request.param, workspace=IDENTITY)
     return model.proportions()
 
 

@@ -1,8 +1,8 @@
 """SLSQP parity on the real motion clips: ocra-torch and the JAX/PyRoki reference, frame by frame.
 
 Each clip in ../shared/motion is read (offline/bvh.py), put in the torso frame, normalised
-onto the robot exactly as the product does (direction scaling, proportions measured on the
-model), and solved by warm-started SLSQP with identical settings from identical starts on
+onto the robot as the reference does (direction scaling, proportions measured on the model,
+no workspace map), and solved by warm-started SLSQP with identical settings from identical starts on
 both sides. The chains used start away from the robot's shoulder point: the normalised
 human shoulder sits exactly on that point, where a distance is 0 and the reference's
 gradient is NaN by construction (docs/parity.md), so the two would part there by design.
@@ -26,7 +26,7 @@ import torch
 for _mod in ("jax", "pyroki", "yourdfpy"):
     pytest.importorskip(_mod, reason="parity tests need the 'parity' extra: pip install -e '.[parity]'")
 
-from ocra_torch.targets.normalize import normalize_to_robot  # noqa: E402
+from ocra_torch.targets.normalize import IDENTITY, NormalizeConfig, normalize_to_robot  # noqa: E402
 from ocra_torch.offline.bvh import arm_frames, read_bvh  # noqa: E402
 from ocra_torch.parity.compare import reference_for  # noqa: E402
 from ocra_torch.parity.inputs import reference_args  # noqa: E402
@@ -60,7 +60,8 @@ def pair(request):
 def test_slsqp_sequences_agree_on_real_clips(pair, clip):
     model, cfg, ref, ours = pair
     _, human = arm_frames(read_bvh(MOTION / clip))
-    targets = normalize_to_robot(human[:FRAMES], model.proportions())
+    # the reference's normalisation has no workspace map: the identity, whatever the robot's default
+    targets = normalize_to_robot(human[:FRAMES], model.proportions(), NormalizeConfig(workspace=IDENTITY))
     q_o = q_r = model.home_q_np()
     diverged, loss_gap, dq_max, model_gap = 0, 0.0, 0.0, 0.0
     for k in range(FRAMES):

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from .kinematics import ChainSpec, TorchChain
-from .rotations import tool_rotation
+from .rotations import rpy_to_matrix, tool_rotation
 from .urdf import ACTUATED_TYPES, ArmPath, arm_path
 
 
@@ -32,13 +32,59 @@ class FKResult:
 
 
 @dataclass(frozen=True)
+class WorkspaceMap:
+    """Where the human arm lands about the robot's shoulder (docs/robots.md, workspace mapping).
+
+    The human arm, taken about its own shoulder in the torso frame (x forward, y left, z up), is
+    turned by ``rpy_deg`` about the robot's shoulder point, scaled by ``scale`` (``uniform`` and
+    ``metric`` normalisation; in ``direction`` mode the lengths are the robot's, so only 1 is
+    accepted there), and its elbow and hand are moved by ``offset_m`` (root frame; the shoulder
+    target stays on the robot's shoulder point). The hand orientation turns with the arm.
+    ``rpy_deg`` is the URDF convention (fixed axes X, Y, Z: ``Rz(yaw) Ry(pitch) Rx(roll)``): a
+    negative pitch raises the arm forward, ``(0, -45, 0)`` puts a hanging arm forward-down at
+    45 degrees. ``WorkspaceMap()`` is the identity: the reference's normalisation.
+    """
+
+    rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "rpy_deg", _three_numbers(self.rpy_deg, "rpy_deg", "degrees (roll, pitch, yaw)"))
+        object.__setattr__(self, "offset_m", _three_numbers(self.offset_m, "offset_m", "metres (x, y, z)"))
+        if not _is_finite_number(self.scale) or not float(self.scale) > 0:
+            raise ValueError(f"workspace scale must be a finite number > 0, got {self.scale!r}")
+        object.__setattr__(self, "scale", float(self.scale))
+
+    @property
+    def is_identity(self) -> bool:
+        return self.rpy_deg == (0.0, 0.0, 0.0) and self.offset_m == (0.0, 0.0, 0.0) and self.scale == 1.0
+
+    def rotation(self) -> torch.Tensor:
+        """``R_root_human`` (3, 3) float64 of ``rpy_deg``."""
+        return rpy_to_matrix(torch.tensor([math.radians(a) for a in self.rpy_deg], dtype=torch.float64))
+
+    def describe(self) -> str:
+        """One line for logs and summaries."""
+        if self.is_identity:
+            return "identity"
+        (r, p, y), (ox, oy, oz) = self.rpy_deg, self.offset_m
+        parts = [f"rpy {r:g},{p:g},{y:g} deg"] if self.rpy_deg != (0.0, 0.0, 0.0) else []
+        parts += [f"offset {ox:g},{oy:g},{oz:g} m"] if self.offset_m != (0.0, 0.0, 0.0) else []
+        parts += [f"scale {self.scale:g}"] if self.scale != 1.0 else []
+        return ", ".join(parts)
+
+
+@dataclass(frozen=True)
 class ArmProportions:
-    """The robot arm's shoulder point (root frame, m) and segment lengths (m) at its home pose."""
+    """The robot arm's shoulder point (root frame, m) and segment lengths (m) at its home pose,
+    and the robot's default workspace map (what ``normalize_to_robot`` applies unless told otherwise)."""
 
     p_root_shoulder: torch.Tensor  # (3,)
     upper_arm_m: float
     forearm_m: float
     reach_m: float  # largest shoulder -> EE distance found over the joint range
+    workspace: WorkspaceMap = field(default_factory=WorkspaceMap)
 
 
 @dataclass(frozen=True)
@@ -69,6 +115,7 @@ class RobotModel:
         elbow_link: str | None = None,
         fixed_joints: Mapping[str, float] | None = None,
         tool_axes: tuple[str, str] = ("+x", "+y"),
+        workspace: WorkspaceMap | None = None,
         name: str | None = None,
         dtype: torch.dtype = torch.float64,
         device: str | torch.device = "cpu",
@@ -148,6 +195,10 @@ class RobotModel:
         # the tool frame (approach, grasp axes of the EE link): what the loss compares with the hand frame
         self.tool_axes = (str(tool_axes[0]), str(tool_axes[1]))
         self._R_ee_tool = tool_rotation(*self.tool_axes)
+        # the default workspace map of the human arm about the shoulder (ArmProportions.workspace)
+        if workspace is not None and not isinstance(workspace, WorkspaceMap):
+            raise TypeError(f"workspace must be a WorkspaceMap or None, got {type(workspace).__name__}")
+        self.workspace = workspace if workspace is not None else WorkspaceMap()
 
         self._frames = self._frame_specs(set(chain_links) | {self.shoulder_link, self.elbow_link, ee_link})
         self._build_tensors()
@@ -328,14 +379,17 @@ class RobotModel:
         and shoulder->EE distances over the joint range, i.e. the arm stretched out; each is
         found from the best of home plus ``n_samples`` random in-limit configurations and
         refined by a bounded local maximisation (L-BFGS-B), so it is not a sampling
-        underestimate.
+        underestimate. ``workspace``: the model's default workspace map (``RobotModel(workspace=)``,
+        from the robot YAML's ``workspace:``).
         """
         key = (n_samples, seed)
         cache = self.__dict__.setdefault("_proportions_cache", {})  # shared by .to() copies: same geometry
         if key not in cache:
             cache[key] = self._measure_proportions(n_samples, seed)
         arm = cache[key]
-        return ArmProportions(arm.p_root_shoulder.to(dtype=self.dtype, device=self.device), arm.upper_arm_m, arm.forearm_m, arm.reach_m)
+        return ArmProportions(
+            arm.p_root_shoulder.to(dtype=self.dtype, device=self.device), arm.upper_arm_m, arm.forearm_m, arm.reach_m, self.workspace
+        )
 
     def _measure_proportions(self, n_samples: int, seed: int) -> ArmProportions:
         from scipy.optimize import minimize
@@ -375,6 +429,12 @@ def _joint_motion(joint_type: str, axis: np.ndarray, value: float) -> np.ndarray
     k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
     T[:3, :3] = np.eye(3) + math.sin(value) * k + (1 - math.cos(value)) * (k @ k)
     return T
+
+
+def _three_numbers(value, name: str, unit: str) -> tuple[float, float, float]:
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != 3 or not all(map(_is_finite_number, value)):
+        raise ValueError(f"workspace {name} must be 3 finite numbers in {unit}, e.g. [0, 0, 0]; got {value!r}")
+    return tuple(float(v) for v in value)
 
 
 def _is_finite_number(value) -> bool:

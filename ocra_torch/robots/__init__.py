@@ -1,8 +1,10 @@
 """Robot configurations: built-in robots by name, YAML files, or a URDF path + EE link.
 
 A robot config (one small YAML per robot, next to this file for the built-ins) names the
-URDF, the end-effector link, the human-landmark links, the chain points and the default
-loss weights. ``urdf`` is a path relative to the YAML file, an absolute path, or
+URDF, the end-effector link, the human-landmark links, the chain points, the default
+loss weights and the default workspace map (where the human arm lands about the robot's
+shoulder: ``workspace: {rpy_deg: [r, p, y], offset_m: [x, y, z], scale: s}``, docs/robots.md).
+``urdf`` is a path relative to the YAML file, an absolute path, or
 ``example-robot-data://<path under its robots/ folder>`` for robots that the
 example-robot-data package installs.
 """
@@ -18,7 +20,7 @@ import torch
 
 from ..config import from_dict, load_yaml
 from ..loss.terms import LossConfig
-from ..model.robot import RobotModel
+from ..model.robot import RobotModel, WorkspaceMap
 
 BUILTIN_DIR = Path(__file__).resolve().parent
 ERD_SCHEME = "example-robot-data://"
@@ -43,6 +45,9 @@ class RobotConfig:
     # the fingers close along it) map to, [+-]x|y|z (RobotModel tool_axes, docs/robots.md)
     tool_axes: tuple[str, str] = ("+x", "+y")
     loss: LossConfig = LossConfig()
+    # the human arm's default placement about the robot's shoulder (rotation, offset, scale);
+    # WorkspaceMap() is the identity (the reference's normalisation)
+    workspace: WorkspaceMap = WorkspaceMap()
     base_dir: str = ""  # where a relative ``urdf`` is resolved; set by the loader
 
     def urdf_path(self) -> Path:
@@ -77,6 +82,7 @@ class RobotConfig:
             elbow_link=self.elbow_link,
             fixed_joints=self.fixed_joints,
             tool_axes=self.tool_axes,
+            workspace=self.workspace,
             name=self.name or None,
             dtype=dtype,
             device=device,
@@ -130,11 +136,13 @@ def load_robot(
     ee_link: str | None = None,
     chain: str | None = None,
     tool_axes: tuple[str, str] | None = None,
+    workspace: WorkspaceMap | None = None,
     dtype: torch.dtype = torch.float64,
     device: str | torch.device = "cpu",
 ) -> tuple[RobotModel, RobotConfig]:
     """Load a robot by built-in name / YAML path, or from ``urdf`` + ``ee_link``; ``tool_axes``
-    (approach, grasp: ``[+-]x|y|z`` of the EE link) replaces the config's tool frame."""
+    (approach, grasp: ``[+-]x|y|z`` of the EE link) replaces the config's tool frame, ``workspace``
+    its default workspace map (a robot from a bare URDF has the identity)."""
     if urdf is not None:
         if ee_link is None:
             raise ValueError("loading a robot from a URDF needs its end-effector link name (ee_link / --ee)")
@@ -146,4 +154,8 @@ def load_robot(
             cfg = replace(cfg, ee_link=ee_link, chain_links=None, shoulder_link=None, elbow_link=None, chain_presets={})
     if tool_axes is not None:
         cfg = replace(cfg, tool_axes=(str(tool_axes[0]), str(tool_axes[1])))
+    if workspace is not None:
+        if not isinstance(workspace, WorkspaceMap):
+            raise TypeError(f"workspace must be a WorkspaceMap, got {type(workspace).__name__}")
+        cfg = replace(cfg, workspace=workspace)
     return cfg.build(chain, dtype=dtype, device=device), cfg

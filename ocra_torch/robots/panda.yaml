@@ -13,3 +13,6 @@ chain_presets:
 # its y to the axis the fingers close along (docs/robots.md, tool frame)
 tool_axes: [+z, +y]
 loss: {alpha: 0.67, beta: 0.33, gamma: 1.34}
+# the human arm about the robot shoulder (docs/robots.md, workspace mapping): pitched up 75 deg, so a
+# hanging arm reaches forward 15 deg below horizontal, above the table, instead of straight down
+workspace: {rpy_deg: [0, -75, 0], offset_m: [0, 0, 0], scale: 1}

@@ -13,3 +13,7 @@ chain_presets:
   # Every point where the arm's shape changes.
   detailed: [rx200/upper_arm_link, rx200/forearm_link, rx200/wrist_link, rx200/ee_gripper_link]
 loss: {alpha: 0.67, beta: 0.33, gamma: 1.34}
+# the human arm about the robot shoulder (docs/robots.md, workspace mapping): the identity. Pitched up
+# 75 deg (--workspace-rpy 0,-75,0) a hanging arm reaches over the table and the shoulder leaves its limit,
+# but with five joints the EE error doubles on the demo motion and live on the clips
+workspace: {rpy_deg: [0, 0, 0], offset_m: [0, 0, 0], scale: 1}

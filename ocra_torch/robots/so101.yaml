@@ -13,3 +13,7 @@ chain_presets:
 # its y to the axis the fingers close along (docs/robots.md, tool frame)
 tool_axes: [+z, +x]
 loss: {alpha: 0.67, beta: 0.33, gamma: 1.34}
+# the human arm about the robot shoulder (docs/robots.md, workspace mapping): the identity. Pitched up
+# 75 deg (--workspace-rpy 0,-75,0) a hanging arm reaches over the table and the shoulder leaves its limit,
+# but with five joints the EE error doubles on the demo motion and live on the clips
+workspace: {rpy_deg: [0, 0, 0], offset_m: [0, 0, 0], scale: 1}

@@ -11,3 +11,6 @@ chain_links: [shoulder_link, forearm_link, ee_link]
 chain_presets:
   detailed: [shoulder_link, forearm_link, wrist_1_link, ee_link]
 loss: {alpha: 0.67, beta: 0.33, gamma: 1.34}
+# the human arm about the robot shoulder (docs/robots.md, workspace mapping): the identity; a pitch
+# lowers no limit share here (the UR5's joints have +-2 pi) and worsens the p90 loss on the clips
+workspace: {rpy_deg: [0, 0, 0], offset_m: [0, 0, 0], scale: 1}
