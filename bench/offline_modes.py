@@ -94,7 +94,7 @@ def bench_modes(
         if reference:
             tot_frames, tot_wall = 0, 0.0
             for _, t_s, fr in clips:
-                tg, valid = prepare_targets(model.to(dtype=torch.float64, device="cpu"), fr, cfg)
+                tg, valid = prepare_targets(model.to(dtype=torch.float64, device="cpu"), fr, cfg, t_s)
                 r = _reference_fps(model.to(dtype=torch.float64, device="cpu"), rcfg, tg, valid)
                 tot_frames += r["frames"]
                 tot_wall += r["wall_s"]

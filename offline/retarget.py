@@ -26,7 +26,8 @@ import numpy as np
 import torch
 
 from .. import native
-from ..targets.human import DEFAULT_PLAUSIBILITY, ArmPlausibility, HumanFrames
+from ..targets.filter import FilterConfig, filter_frames
+from ..targets.human import DEFAULT_PLAUSIBILITY, PACKED_SLICES, ArmPlausibility, HumanFrames
 from ..loss.terms import LossConfig
 from ..targets.normalize import NormalizeConfig, normalize_to_robot, within_reach
 from ..loss.objective import ee_error_m, ocra_loss
@@ -69,6 +70,10 @@ class RetargetConfig:
     reach_margin: float = 1.05  # frames beyond margin * reach are counted (and still solved)
     # frames with a segment or position beyond these limits are corrupt data, marked invalid
     plausibility: ArmPlausibility = DEFAULT_PLAUSIBILITY
+    # One Euro filter + deadband on the normalised targets of the valid frames, on the clip's
+    # clock, in every mode (targets.filter; docs/offline.md "Input filtering"). None: the
+    # targets exactly as read (--no-filter).
+    filter: FilterConfig | None = FilterConfig()
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -98,17 +103,20 @@ class ClipResult:
 
 
 def prepare_targets(
-    model: RobotModel, frames: HumanFrames, cfg: RetargetConfig
+    model: RobotModel, frames: HumanFrames, cfg: RetargetConfig, t_s: np.ndarray
 ) -> tuple[HumanFrames, np.ndarray]:
-    """Normalise a clip onto the robot; returns ``(targets (T,), valid (T,))``.
+    """Normalise a clip onto the robot and filter it (``cfg.filter``, on the frame times ``t_s``
+    ``(T,)``); returns ``(targets (T,), valid (T,))``.
 
-    Invalid frames keep NaN targets so nothing can be solved from them by accident.
+    Invalid frames keep NaN targets so nothing can be solved from them by accident; they do not
+    enter the filter (a gap longer than ``cfg.filter.reset_after_s`` restarts it).
     """
     frames = frames.to(dtype=model.dtype, device=model.device)
     if cfg.mirror:
         frames = frames.mirrored()
     valid = frames.valid_mask(cfg.plausibility)
-    targets = normalize_to_robot(frames, model.proportions(), cfg.normalize)
+    arm = model.proportions()
+    targets = normalize_to_robot(frames, arm, cfg.normalize)
     nan = torch.tensor(math.nan, dtype=model.dtype, device=model.device)
     keep = valid[:, None]
     targets = HumanFrames(
@@ -118,6 +126,11 @@ def prepare_targets(
         torch.where(keep, targets.quat_hand_xyzw, nan),
         targets.side,
     )
+    if cfg.filter is not None:
+        x = filter_frames(targets.packed(), np.asarray(t_s, dtype=np.float64), cfg.filter, arm.upper_arm_m + arm.forearm_m)
+        # back to the model's dtype / device; NaN rows stay NaN
+        x_t = torch.as_tensor(x, dtype=model.dtype, device=model.device)
+        targets = HumanFrames(*(x_t[:, sl] for sl in PACKED_SLICES.values()), targets.side)
     return targets, valid.cpu().numpy()
 
 
@@ -225,6 +238,7 @@ def _solve_per_frame(model, targets, valid, t_s, loss, cfg, progress) -> np.ndar
         stale_after_s=math.inf,
         max_speed_scale=None,
         reach_margin=math.inf,
+        filter=None,  # prepare_targets filtered the clip already (RetargetConfig.filter)
     )
     rt = Retargeter(model, loss, rcfg)
     T = len(valid)
@@ -265,7 +279,7 @@ def retarget_clip(
         raise ValueError(f"frames must have batch shape (T,), got {tuple(frames.batch_shape)}")
     t_s = _check_times(t_s, frames.batch_shape[0])
     t0 = time.perf_counter()
-    targets, valid = prepare_targets(model, frames, cfg)
+    targets, valid = prepare_targets(model, frames, cfg, t_s)
     return retarget_targets(model, t_s, targets, valid, loss, cfg, progress, t0=t0)
 
 

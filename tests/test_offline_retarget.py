@@ -8,7 +8,7 @@ import torch
 
 from ocra_torch.targets.human import HumanFrames
 from ocra_torch.loss.terms import LossConfig
-from ocra_torch.targets.normalize import NormalizeConfig
+from ocra_torch.targets.normalize import IDENTITY, NormalizeConfig
 from ocra_torch.loss.objective import fk_targets
 from ocra_torch.offline.retarget import RetargetConfig, retarget_clip
 from ocra_torch.offline.sequence import SequenceConfig, velocity_violations
@@ -16,12 +16,14 @@ from ocra_torch.solvers.lbfgs import LbfgsConfig
 
 FAST = LbfgsConfig(num_starts=8, max_iter=120)
 # The robot's own FK targets are reachable as they are; 'metric' keeps them unscaled (the
-# default 'direction' rescales the forearm to the robot's longest elbow-EE distance).
-METRIC = NormalizeConfig("metric")
+# default 'direction' rescales the forearm to the robot's longest elbow-EE distance), and the
+# identity workspace map keeps them where they are (the robot's default map would turn them).
+METRIC = NormalizeConfig("metric", workspace=IDENTITY)
 
 
 def Cfg(**kw):
-    return RetargetConfig(**{"multistart": FAST, "normalize": METRIC, **kw})
+    # filter=None: these streams are the robot's own FK, checked for an exact match
+    return RetargetConfig(**{"multistart": FAST, "normalize": METRIC, "filter": None, **kw})
 
 
 def reachable_stream(model, T=90, fps=30.0, seed=3):
@@ -134,7 +136,7 @@ def test_multistart_sweeps_carry_solutions_along_the_clip(rx200):
         pytest.skip(f"the sweeps run in the native kernel only: {native.error()}")
     t, _, tgt = reachable_stream(rx200, T=60)
     weak = RetargetConfig(mode="multistart", multistart=LbfgsConfig(num_starts=2, max_iter=10, restart_every=0), normalize=METRIC,
-                          chunk_frames=30)
+                          chunk_frames=30, filter=None)
     plain = retarget_clip(rx200, t, tgt, LossConfig(), weak)
     swept = retarget_clip(rx200, t, tgt, LossConfig(), replace(weak, sweeps=3))
     assert (swept.trajectory.loss <= plain.trajectory.loss + 1e-15).all()

@@ -1,0 +1,284 @@
+"""Low-latency smoothing of the arm targets: the One Euro filter, then a deadband.
+
+The One Euro filter (Casiez, Roussel & Vogel, "1 Euro Filter: A Simple Speed-based Low-pass
+Filter for Noisy Input in Interactive Systems", CHI 2012) is a first-order low-pass filter
+whose cutoff rises with the signal's speed: at rest it smooths hard (cutoff ``min_cutoff_hz``),
+in fast motion it lets the signal through with little lag. Per frame of period ``dt``::
+
+    alpha(fc) = r / (1 + r),  r = 2 pi fc dt          (exponential smoothing factor)
+    dx        = (x - x_f) / dt                         (raw speed)
+    dx_f     += alpha(d_cutoff_hz) * (dx - dx_f)       (smoothed speed)
+    fc        = min_cutoff_hz + beta * |dx_f|
+    x_f      += alpha(fc) * (x - x_f)
+
+The speed is the norm of each 3-D keypoint's velocity (one cutoff per keypoint, the same for
+its three coordinates, so the result does not depend on how the frame is rotated); for the
+hand quaternion it is the angular speed ``2 |dq/dt|`` (rad/s), with its own ``beta_rot``. The
+input quaternion is put in the filtered one's hemisphere first, the filtered one renormalised.
+
+Then a deadband of the backlash kind (hysteresis), per keypoint: the output holds still until
+the filtered keypoint is more than the band away, then is dragged along at the band's distance
+(never a jump). A plain backlash would leave the output a band behind for as long as the arm
+moves. Here the band narrows while the keypoint moves faster than ``release_speed`` (by the
+excess speed times ``dt``; the speed is the filtered keypoint's velocity low-passed at
+``release_cutoff_hz``, which the jitter of a still arm hardly moves), down to nothing, so a
+sustained motion is followed with the One Euro filter's lag alone; once slower again, the band
+reopens to its full width within ``regrow_s``. At rest the full band holds: jitter that stays
+inside it gives an output that does not move at all (a still arm gives a still robot). The
+hand orientation has the same deadband in angle: the output quaternion holds until the angle
+to the filtered one exceeds the band, then is slerped to lie the band behind.
+
+Position settings are relative to the robot's arm length ``arm_m`` (upper arm + forearm, the
+targets' scale: a normalised target's jitter grows with the robot it was scaled to), so one
+configuration behaves alike on every robot. Arrays are the packed 13-float frames of
+:data:`~ocra_torch.targets.human.PACKED_SLICES` (shoulder, elbow, hand in metres, quaternion
+x y z w). :class:`TargetFilter` holds the state of one stream (live: one call per frame);
+:func:`filter_frames` runs it over a recorded clip.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from .human import PACKED_SIZE, PACKED_SLICES
+
+# the layout this module's unrolled arithmetic assumes: three 3-D keypoints, then x y z w
+_KEYPOINTS = (PACKED_SLICES["p_shoulder_m"].start, PACKED_SLICES["p_elbow_m"].start, PACKED_SLICES["p_hand_m"].start)
+assert _KEYPOINTS == (0, 3, 6) and PACKED_SLICES["quat_hand_xyzw"] == slice(9, 13) and PACKED_SIZE == 13
+_TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """The One Euro filter and deadband on the arm targets (see the module docstring).
+
+    ``L`` below is the robot's arm length (upper arm + forearm: 0.565 m on the rx200, 0.95 m on
+    the panda and ur5, 0.41 m on the so101); position settings scale with it, as the jitter of a
+    normalised target does. The defaults were chosen on a synthetic still arm with 1 cm keypoint
+    noise (its targets must hold still on every built-in robot) and on the shared mocap clips
+    (the least lag that allows); docs/offline.md, "Input filtering", has the measurements.
+
+    * ``min_cutoff_hz``: the One Euro filter's cutoff at rest.
+    * ``beta`` (Hz per L/s): how fast the cutoff rises with a keypoint's speed. 6.8 is 12 Hz per
+      m/s on the rx200: a hand moving steadily at 1 m/s is followed 10 mm behind, at 2 m/s 11 mm.
+    * ``d_cutoff_hz``: the cutoff of its speed estimate (the paper's 1 Hz).
+    * ``deadband`` (L): each keypoint's deadband, 0.09 L = 5.1 cm on the rx200; 0: none.
+    * ``release_speed`` (L/s): above this speed the deadband closes (0.2 L/s = 11 cm/s on the
+      rx200); inf: a plain backlash. ``release_cutoff_hz``: the low-pass of that speed.
+    * ``regrow_s``: how long the closed band takes to reopen once the keypoint is slower.
+    * ``beta_rot`` (Hz per rad/s), ``deadband_rad``, ``release_speed_radps`` (rad/s): the same
+      for the hand orientation.
+    * ``default_dt_s``: the frame period assumed for frames without a time stamp.
+    * ``reset_after_s``: a longer gap between frames restarts the filter (the first frame after
+      it passes through unfiltered), as the retargeter treats such a gap as a lost stream.
+    """
+
+    min_cutoff_hz: float = 0.6
+    beta: float = 6.8
+    d_cutoff_hz: float = 1.0
+    deadband: float = 0.09
+    release_speed: float = 0.2
+    release_cutoff_hz: float = 0.5
+    regrow_s: float = 0.25
+    beta_rot: float = 2.0
+    deadband_rad: float = 0.1
+    release_speed_radps: float = 0.3
+    default_dt_s: float = 1.0 / 30.0
+    reset_after_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        finite = math.isfinite
+        ranges = {
+            "min_cutoff_hz": ("> 0 Hz", lambda v: 0 < v and finite(v)),
+            "beta": (">= 0 (Hz per arm length / s)", lambda v: 0 <= v and finite(v)),
+            "d_cutoff_hz": ("> 0 Hz", lambda v: 0 < v and finite(v)),
+            "deadband": ("in [0, 1) (arm lengths)", lambda v: 0 <= v < 1),
+            "release_speed": ("> 0 (arm lengths / s; inf: a plain backlash)", lambda v: 0 < v),
+            "release_cutoff_hz": ("> 0 Hz", lambda v: 0 < v and finite(v)),
+            "regrow_s": ("> 0 s", lambda v: 0 < v and finite(v)),
+            "beta_rot": (">= 0 (Hz per rad/s)", lambda v: 0 <= v and finite(v)),
+            "deadband_rad": ("in [0, pi) rad", lambda v: 0 <= v < math.pi),
+            "release_speed_radps": ("> 0 rad/s (inf: a plain backlash)", lambda v: 0 < v),
+            "default_dt_s": ("> 0 s", lambda v: 0 < v and finite(v)),
+            "reset_after_s": ("> 0 s (inf: never)", lambda v: 0 < v),
+        }
+        for f in fields(self):
+            v = getattr(self, f.name)
+            what, ok = ranges[f.name]
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or math.isnan(v) or not ok(v):
+                raise ValueError(f"FilterConfig.{f.name} must be a number {what}, got {v!r}")
+
+
+class TargetFilter:
+    """One Euro filter and deadband over one stream of packed targets (13 floats per frame).
+
+    ``arm_m``: the robot's arm length in metres (upper arm + forearm,
+    ``ArmProportions.upper_arm_m + forearm_m``), the unit of the position settings.
+
+    ``f(packed, t_s)`` returns the filtered frame as a new array (the input is not touched).
+    The first frame, and the first after a gap longer than ``cfg.reset_after_s`` or after the
+    clock went back, pass through unchanged and restart the state. A frame with the same time as
+    the last one returns the last output. A frame with a non-finite value is returned unchanged
+    (so the caller's input checks reject it) and enters neither the state nor the clock.
+    ``t_s=None``: the frame is taken to be ``cfg.default_dt_s`` after the last.
+
+    Plain Python floats, not numpy: on 13 numbers per frame numpy's per-call overhead would
+    dominate (this runs on every live frame: 9 us per call on the shared 2-core CPU, 16 under load).
+    """
+
+    def __init__(self, cfg: FilterConfig, arm_m: float) -> None:
+        if not (isinstance(arm_m, (int, float)) and math.isfinite(arm_m) and arm_m > 0):
+            raise ValueError(f"TargetFilter: arm_m (the robot's arm length, m) must be a number > 0, got {arm_m!r}")
+        self.cfg = cfg
+        # per group (shoulder, elbow, hand, quaternion), in metres or radians: the speed gain (the
+        # quaternion's on |dq/dt|, half the angular speed), the full band, the release speed and
+        # the speed at which a narrowed band reopens
+        b = cfg.beta / arm_m
+        self._beta = (b, b, b, 2.0 * cfg.beta_rot)
+        band = cfg.deadband * arm_m
+        self._full = (band, band, band, cfg.deadband_rad)
+        v = cfg.release_speed * arm_m
+        self._release = (v, v, v, cfg.release_speed_radps)
+        self._regrow = tuple(w / cfg.regrow_s for w in self._full)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the stream: the next frame passes through."""
+        self._x: list[float] | None = None  # filtered value (13)
+        self._dx = [0.0] * PACKED_SIZE  # filtered speed (13)
+        self._vs = [0.0] * PACKED_SIZE  # the filtered value's velocity, low-passed (13)
+        self._out: list[float] = []  # output after the deadband (13)
+        self._band = list(self._full)  # present width of each deadband
+        self._t: float | None = None
+
+    def __call__(self, packed: np.ndarray, t_s: float | None = None) -> np.ndarray:
+        x = np.asarray(packed, dtype=np.float64)
+        if x.shape != (PACKED_SIZE,):
+            raise ValueError(f"TargetFilter takes one packed frame of shape ({PACKED_SIZE},), got {x.shape}")
+        z = x.tolist()
+        # NaN / inf anywhere makes the sum non-finite (so do values near 1e308, which the
+        # caller's input checks reject as far positions anyway): such frames stay out of the state
+        if not math.isfinite(sum(z)):
+            return x.copy()
+        cfg = self.cfg
+        if self._x is None:
+            return self._start(z, t_s)
+        if t_s is None or self._t is None:
+            dt = cfg.default_dt_s
+        else:
+            dt = t_s - self._t
+            if dt == 0.0:
+                return np.array(self._out)
+            if dt < 0.0 or dt > cfg.reset_after_s:
+                return self._start(z, t_s)
+        self._t = t_s
+        xf, dxf = self._x, self._dx
+        # the input quaternion in the filtered one's hemisphere (the same rotation)
+        if z[9] * xf[9] + z[10] * xf[10] + z[11] * xf[11] + z[12] * xf[12] < 0.0:
+            z[9], z[10], z[11], z[12] = -z[9], -z[10], -z[11], -z[12]
+        r = _TWO_PI * dt * cfg.d_cutoff_hz
+        a_d = r / (1.0 + r)
+        k_dt, f_min, beta = _TWO_PI * dt, cfg.min_cutoff_hz, self._beta
+        inv_dt = 1.0 / dt
+        r = _TWO_PI * dt * cfg.release_cutoff_hz
+        a_s = r / (1.0 + r)
+        vs, speed = self._vs, [0.0, 0.0, 0.0, 0.0]  # the filtered keypoints' smoothed speeds
+        for g, lo in enumerate(_KEYPOINTS):
+            i1, i2 = lo + 1, lo + 2
+            e0, e1, e2 = z[lo] - xf[lo], z[i1] - xf[i1], z[i2] - xf[i2]
+            v0 = dxf[lo] = dxf[lo] + a_d * (e0 * inv_dt - dxf[lo])
+            v1 = dxf[i1] = dxf[i1] + a_d * (e1 * inv_dt - dxf[i1])
+            v2 = dxf[i2] = dxf[i2] + a_d * (e2 * inv_dt - dxf[i2])
+            r = k_dt * (f_min + beta[g] * math.sqrt(v0 * v0 + v1 * v1 + v2 * v2))
+            a = r / (1.0 + r)
+            xf[lo] += a * e0
+            xf[i1] += a * e1
+            xf[i2] += a * e2
+            a *= a_s * inv_dt  # the filtered keypoint moved a * e this frame
+            s0 = vs[lo] = vs[lo] + (a * e0 - a_s * vs[lo])
+            s1 = vs[i1] = vs[i1] + (a * e1 - a_s * vs[i1])
+            s2 = vs[i2] = vs[i2] + (a * e2 - a_s * vs[i2])
+            speed[g] = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
+        e0, e1, e2, e3 = z[9] - xf[9], z[10] - xf[10], z[11] - xf[11], z[12] - xf[12]
+        v0 = dxf[9] = dxf[9] + a_d * (e0 * inv_dt - dxf[9])
+        v1 = dxf[10] = dxf[10] + a_d * (e1 * inv_dt - dxf[10])
+        v2 = dxf[11] = dxf[11] + a_d * (e2 * inv_dt - dxf[11])
+        v3 = dxf[12] = dxf[12] + a_d * (e3 * inv_dt - dxf[12])
+        r = k_dt * (f_min + beta[3] * math.sqrt(v0 * v0 + v1 * v1 + v2 * v2 + v3 * v3))
+        a = r / (1.0 + r)
+        q0, q1, q2, q3 = xf[9] + a * e0, xf[10] + a * e1, xf[11] + a * e2, xf[12] + a * e3
+        a *= a_s * inv_dt
+        s0 = vs[9] = vs[9] + (a * e0 - a_s * vs[9])
+        s1 = vs[10] = vs[10] + (a * e1 - a_s * vs[10])
+        s2 = vs[11] = vs[11] + (a * e2 - a_s * vs[11])
+        s3 = vs[12] = vs[12] + (a * e3 - a_s * vs[12])
+        speed[3] = 2.0 * math.sqrt(s0 * s0 + s1 * s1 + s2 * s2 + s3 * s3)  # angular speed
+        n = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+        xf[9], xf[10], xf[11], xf[12] = q0 / n, q1 / n, q2 / n, q3 / n
+        self._deadband(speed, dt)
+        return np.array(self._out)
+
+    def _start(self, z: list[float], t_s: float | None) -> np.ndarray:
+        self._x = list(z)
+        self._dx = [0.0] * PACKED_SIZE
+        self._vs = [0.0] * PACKED_SIZE
+        self._out = list(z)
+        self._band = list(self._full)
+        self._t = t_s
+        return np.array(z)
+
+    def _deadband(self, speed: list[float], dt: float) -> None:
+        xf, out, width, full, release, regrow = self._x, self._out, self._band, self._full, self._release, self._regrow
+        for g, lo in enumerate(_KEYPOINTS):
+            i1, i2 = lo + 1, lo + 2
+            d0, d1, d2 = xf[lo] - out[lo], xf[i1] - out[i1], xf[i2] - out[i2]
+            dist = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            # the band narrows while the keypoint moves faster than the release speed, reopens when slower
+            w = width[g] + (release[g] - speed[g] if speed[g] > release[g] else regrow[g]) * dt
+            band = width[g] = 0.0 if w <= 0.0 else (w if w < full[g] else full[g])
+            if dist > band:  # dragged along, band behind the filtered keypoint
+                k = 1.0 - band / dist
+                out[lo] += k * d0
+                out[i1] += k * d1
+                out[i2] += k * d2
+        c = out[9] * xf[9] + out[10] * xf[10] + out[11] * xf[11] + out[12] * xf[12]
+        ac = -c if c < 0.0 else c
+        half = math.acos(ac if ac < 1.0 else 1.0)  # half the rotation angle from the output to the filtered
+        w = width[3] + (release[3] - speed[3] if speed[3] > release[3] else regrow[3]) * dt
+        band = width[3] = 0.0 if w <= 0.0 else (w if w < full[3] else full[3])
+        if 2.0 * half <= band:
+            return
+        if band == 0.0 or half < 1e-9:
+            out[9:13] = xf[9:13]
+            return
+        s = 1.0 - band / (2.0 * half)  # slerp fraction: the output ends band behind
+        sin_h = math.sin(half)
+        wa = math.sin((1.0 - s) * half) / sin_h
+        wb = math.sin(s * half) / sin_h
+        if c < 0.0:
+            wb = -wb
+        q0, q1, q2, q3 = wa * out[9] + wb * xf[9], wa * out[10] + wb * xf[10], wa * out[11] + wb * xf[11], wa * out[12] + wb * xf[12]
+        n = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+        out[9:13] = (q0 / n, q1 / n, q2 / n, q3 / n)
+
+
+def filter_frames(packed: np.ndarray, t_s: np.ndarray | None, cfg: FilterConfig, arm_m: float) -> np.ndarray:
+    """:class:`TargetFilter` over a clip ``packed`` ``(T, 13)`` with frame times ``t_s`` ``(T,)``
+    (None: ``cfg.default_dt_s`` apart), for a robot of arm length ``arm_m``; returns a new
+    ``(T, 13)`` array. Rows with a non-finite value are passed through and do not enter the
+    state; a gap longer than ``cfg.reset_after_s`` restarts it."""
+    x = np.asarray(packed, dtype=np.float64)
+    if x.ndim != 2 or x.shape[1] != PACKED_SIZE:
+        raise ValueError(f"filter_frames takes packed frames of shape (T, {PACKED_SIZE}), got {x.shape}")
+    if t_s is not None:
+        t_s = np.asarray(t_s, dtype=np.float64)
+        if t_s.shape != (len(x),):
+            raise ValueError(f"filter_frames: t_s must have shape ({len(x)},) to match the frames, got {t_s.shape}")
+    f = TargetFilter(cfg, arm_m)
+    out = np.empty_like(x)
+    for k in range(len(x)):
+        out[k] = f(x[k], None if t_s is None else float(t_s[k]))
+    return out
