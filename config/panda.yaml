@@ -11,6 +11,7 @@
     urdf: ""  # another arm: its URDF file (needs ee_link); overrides robot
     ee_link: ""  # end-effector link (with urdf, or to override the robot's)
     chain: ""  # chain-point preset of the robot config ('' = default)
+    workspace: default  # where the human arm lands about the robot shoulder: default (the robot config's) | identity | R,P,Y degrees
     skeleton_topic: /human/skeletal_data  # geometry_msgs/PoseArray: shoulder, elbow, hand
     frame_id: mocap_world  # the skeleton's frame_id; messages in another frame are dropped
     gripper_topic: /human/gripper_cmd  # std_msgs/Bool: True = open
@@ -29,6 +30,8 @@
     warm_solver: lbfgs  # lbfgs (warm L-BFGS, exact) | slsqp (the reference's)
     max_speed_scale: 1.0  # per-step joint speed limit as a multiple of the URDF velocity (<= 0: off)
     reach_margin: 1.05  # targets farther than margin x robot reach are not solved
+    input_filter: true  # One Euro filter + deadband on the targets: a still arm gives a still robot (docs/tracking.md)
+    hypotheses: 0  # other IK branches tracked beside the warm solve (0: off; docs/solvers.md)
     torch_threads: 1  # torch CPU threads (1: fastest for one-frame solves; 0 = torch's default)
     # ocra_sim_node
     trajectory_topic: /arm_controller/joint_trajectory  # trajectory_msgs/JointTrajectory, one point

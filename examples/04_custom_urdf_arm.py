@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     ee_mm = 1e3 * cols["ee_error_m"][ok]
     print(f"demo motion: {T} frames ({args.duration:g} s at {args.fps:g} fps) -> {int(ok.sum())}/{T} commanded")
     if ok.any():
-        print(f"  EE error median {np.median(ee_mm):.2f} mm, p95 {np.percentile(ee_mm, 95):.2f} mm (to the normalised hand)")
+        print(f"  EE error median {np.median(ee_mm):.2f} mm, p95 {np.percentile(ee_mm, 95):.2f} mm (to the normalised hand, after the input filter)")
         print(f"  loss mean {np.mean(cols['loss'][ok]):.4g}; solve median {np.median(solve_ms):.2f} ms, first {solve_ms[0]:.1f} ms")
     if args.out:
         print(f"  wrote {write_npz(traj, args.out)}")

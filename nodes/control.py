@@ -12,6 +12,9 @@ from typing import Callable
 import numpy as np
 
 from ocra_torch.retargeter import RetargeterConfig
+from ocra_torch.solvers.hypotheses import HypothesisConfig
+from ocra_torch.targets.filter import FilterConfig
+from ocra_torch.targets.normalize import WorkspaceMap
 
 from .settings import ControlSettings
 
@@ -161,8 +164,26 @@ def retargeter_config(s: ControlSettings) -> RetargeterConfig:
     the robot is (``CommandClock`` keeps slow solves from looking like a lost stream).
     """
     speed = s.max_speed_scale if s.max_speed_scale > 0 else None
-    return RetargeterConfig(warm_solver=s.warm_solver, stale_after_s=math.inf, max_speed_scale=speed, reach_margin=s.reach_margin)
+    hyp = replace(HypothesisConfig(), num_hypotheses=s.hypotheses) if s.hypotheses > 0 else None
+    return RetargeterConfig(warm_solver=s.warm_solver, stale_after_s=math.inf, max_speed_scale=speed, reach_margin=s.reach_margin,
+                            hypotheses=hyp, filter=FilterConfig() if s.input_filter else None)  # fmt: skip
 
+
+def workspace_param(text: str):
+    """The ``workspace`` parameter: None (the robot's own map) for ``default``, the identity for
+    ``identity``, else a rotation ``R,P,Y`` in degrees about the robot shoulder."""
+    text = text.strip()
+    if text in ("", "default"):
+        return None
+    if text == "identity":
+        return WorkspaceMap()
+    try:
+        rpy = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        rpy = ()
+    if len(rpy) != 3:
+        raise ValueError(f"parameter workspace: {text!r} is not 'default', 'identity' or three degrees 'R,P,Y' (e.g. 0,-75,0)")
+    return WorkspaceMap(rpy_deg=rpy)
 
 class CommandClock:
     """The time given to the Retargeter's per-step velocity limit.

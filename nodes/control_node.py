@@ -37,7 +37,7 @@ from ocra_torch.retargeter import Retargeter, RetargetResult
 from ocra_torch.robots import load_robot
 from ocra_torch.tracking.target import TargetMaker
 
-from .control import CommandClock, LatestSlot, StampGate, Watchdog, WatchdogMonitor, loss_config, retargeter_config
+from .control import CommandClock, LatestSlot, StampGate, Watchdog, WatchdogMonitor, loss_config, retargeter_config, workspace_param
 from .conversions import BadSkeleton, joint_state, pose_array_to_frames, positions_by_name, s_to_stamp, solve_info, stamp_to_s
 from .params import declare
 from .settings import ControlSettings
@@ -50,7 +50,9 @@ CALIBRATION = "CALIBRATION"
 
 def load_robot_from(s) -> tuple:
     """(RobotModel, RobotConfig) named by the robot parameters."""
-    return load_robot(s.robot or None, urdf=s.urdf or None, ee_link=s.ee_link or None, chain=s.chain or None)
+    return load_robot(s.robot or None, urdf=s.urdf or None, ee_link=s.ee_link or None, chain=s.chain or None,
+                      workspace=workspace_param(s.workspace))  # fmt: skip
+
 
 
 class ControlNode(Node):
@@ -76,7 +78,7 @@ class ControlNode(Node):
         self.mocap_state = ""
         self.gripper_open: bool | None = None
         self.counts = {"received": 0, "bad": 0, "solved": 0, "failed": 0, "sent": 0, "errors": 0,
-                       "rejected_stale": 0, "rejected_future": 0, "dropped_late": 0}
+                       "rejected_stale": 0, "rejected_future": 0, "dropped_late": 0, "switches": 0}
         self.q_last_cmd: np.ndarray | None = None
         self._retargeter: Retargeter | None = None
         self._restart = False  # set by the watchdog's resume: the solver thread starts a fresh stream
@@ -211,6 +213,7 @@ class ControlNode(Node):
             self.get_logger().warn(f"no command: {result.reason}", throttle_duration_sec=2.0)
             return
         self.counts["solved"] += 1
+        self.counts["switches"] += int(result.switched)
         if not self.can_send():
             self.pub_info.publish(solve_info(result, stamp_s, False, self.now_s() - stamp_s, self.counts))
             return

@@ -28,6 +28,9 @@ SOLVE_INFO_FIELDS = (
     # that decision; since the start, skeletons rejected by their stamp and solutions dropped
     # because their skeleton aged past the limit during the solve
     "sent", "skeleton_age_s", "rejected_stale", "rejected_future", "dropped_late",
+    # the multi-hypothesis search: 1 when the stream moved to another IK branch on this solve,
+    # the loss of the best other branch tracked (NaN without the search), branch moves since the start
+    "switched", "alt_loss", "switches",
 )
 STAMP_COUNTS = ("rejected_stale", "rejected_future", "dropped_late")
 
@@ -141,6 +144,9 @@ def solve_info(result, skeleton_stamp_s: float, sent: bool, skeleton_age_s: floa
         "sent": 1.0 if sent else 0.0,
         "skeleton_age_s": skeleton_age_s,
         **{k: float(counts.get(k, 0)) for k in STAMP_COUNTS},
+        "switched": 1.0 if result is not None and result.switched else 0.0,
+        "alt_loss": nan if result is None else result.alt_loss,
+        "switches": float(counts.get("switches", 0)),
     }
     msg = Float64MultiArray()
     msg.layout.dim = [MultiArrayDimension(label=",".join(SOLVE_INFO_FIELDS), size=len(SOLVE_INFO_FIELDS), stride=len(SOLVE_INFO_FIELDS))]

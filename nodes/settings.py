@@ -18,6 +18,8 @@ class RobotSettings:
     urdf: str = param("", "another arm: its URDF file (needs ee_link); overrides robot")
     ee_link: str = param("", "end-effector link (with urdf, or to override the robot's)")
     chain: str = param("", "chain-point preset of the robot config ('' = default)")
+    workspace: str = param(
+        "default", "where the human arm lands about the robot shoulder: default (the robot config's) | identity | R,P,Y degrees")
 
 
 @dataclass(frozen=True)
@@ -49,6 +51,8 @@ class ControlSettings(RobotSettings, SkeletonSettings):
     warm_solver: str = param("lbfgs", "lbfgs (warm L-BFGS, exact) | slsqp (the reference's)")
     max_speed_scale: float = param(1.0, "per-step joint speed limit as a multiple of the URDF velocity (<= 0: off)")
     reach_margin: float = param(1.05, "targets farther than margin x robot reach are not solved")
+    input_filter: bool = param(True, "One Euro filter + deadband on the targets: a still arm gives a still robot (docs/tracking.md)")
+    hypotheses: int = param(0, "other IK branches tracked beside the warm solve; the stream moves to one that stays better (0: off; docs/solvers.md)")
     torch_threads: int = param(1, "torch CPU threads (1: fastest for one-frame solves, measured 15 ms vs 108 ms on a busy 2-core CPU; 0 = torch's default)")
 
 

@@ -4,7 +4,9 @@ The Retargeter holds the state a stream needs: the warm start, the last command 
 time of the last good frame. The first solve (and the first after the stream was lost for
 longer than ``stale_after_s``) is a batched multi-start L-BFGS; later ones warm-start from
 the previous solution moved on at its last velocity (a warm L-BFGS solve by default, or
-SLSQP, the reference's solver). A bad
+SLSQP, the reference's solver). With ``RetargeterConfig.hypotheses``, a multi-hypothesis
+search (``solvers.hypotheses``) tracks other IK branches beside the warm solve and moves the
+stream to one that stays better; the rate limit takes the command there. A bad
 frame (NaN, degenerate arm, beyond reach) or a failed solve returns ``ok=False`` with the
 reason, and leaves the warm start and the last command untouched.
 """
@@ -19,6 +21,7 @@ import numpy as np
 import torch
 
 from . import native
+from .targets.filter import FilterConfig, TargetFilter
 from .targets.human import DEFAULT_PLAUSIBILITY, PACKED_SLICES, ArmPlausibility, HumanFrames, packed_problems
 from .loss.terms import LossConfig
 from .targets.normalize import reach_limit_m
@@ -26,6 +29,7 @@ from .loss.objective import fk_targets, ocra_loss
 from .model.branches import nearest_equivalent, periodic_mask
 from .model.robot import RobotModel
 from .solvers.lbfgs import LbfgsConfig, lbfgs_multistart
+from .solvers.hypotheses import HypothesisConfig, HypothesisSearch, search_runs
 from .solvers.lbfgs_warm import WARM_LBFGS, WarmLbfgs
 from .solvers.slsqp import SlsqpConfig, SlsqpSolver
 
@@ -54,6 +58,16 @@ class RetargeterConfig:
     reach_margin: float = 1.05
     # a frame with a segment or position beyond these limits is corrupt data: no command
     plausibility: ArmPlausibility = DEFAULT_PLAUSIBILITY
+    # the One Euro filter and deadband on the targets (targets/filter.py, docs/tracking.md): a
+    # still arm gives a still robot. None: every frame solved as it comes (exact tracking)
+    filter: FilterConfig | None = FilterConfig()
+    # other IK branches tracked beside the warm solve; the stream moves to one that stays
+    # better for longer than the move takes (solvers/hypotheses.py, docs/solvers.md). Off by
+    # default: on the shared clips at their 30 Hz clock the person outruns the robots' velocity
+    # limits, the command lags the solution, and moving to another branch did not bring the
+    # commanded hand closer (docs/solvers.md); it costs about 0.6 ms a frame.
+    # None: the warm solve alone (the branch of the first frame)
+    hypotheses: HypothesisConfig | None = None
 
     def __post_init__(self) -> None:
         if self.warm_solver not in WARM_SOLVERS:
@@ -81,6 +95,8 @@ class RetargetResult:
     solve_time_s: float = 0.0
     mode: str = ""  # 'multistart' or 'warm'
     rate_limited: bool = False
+    switched: bool = False  # the stream moved to another IK branch on this frame (a better hypothesis)
+    alt_loss: float = math.nan  # loss of the best other branch tracked (NaN: no search)
     extra: dict = field(default_factory=dict)
 
 
@@ -121,6 +137,8 @@ class Retargeter:
         self._lo, self._hi = self._model64.lower_np, self._model64.upper_np
         self._periodic = periodic_mask(self._model64)
         self._q_initial = None if q_initial_rad is None else self._clip(np.asarray(q_initial_rad, dtype=np.float64))
+        self._hyp = HypothesisSearch(self._model64, loss, cfg.hypotheses) if search_runs(cfg.hypotheses) else None
+        self._filter = None if cfg.filter is None else TargetFilter(cfg.filter, self._arm.upper_arm_m + self._arm.forearm_m)
         self.reset()
 
     @property
@@ -133,6 +151,15 @@ class Retargeter:
         self._warm_prev: tuple[np.ndarray, float | None] | None = None  # the solution before, and its time
         self._last_cmd: np.ndarray | None = self._q_initial
         self._last_t: float | None = None
+        if self._hyp is not None:
+            self._hyp.reset()
+        if self._filter is not None:
+            self._filter.reset()
+
+    @property
+    def switches(self) -> int:
+        """How often the stream moved to another IK branch since the last :meth:`reset`."""
+        return 0 if self._hyp is None else self._hyp.switches
 
     def warm_up(self, frames: int = 3) -> float:
         """Solve a few frames of a target the robot reaches at its home pose (one multi-start,
@@ -143,13 +170,17 @@ class Retargeter:
         t0 = time.perf_counter()
         q_home = torch.as_tensor(self._model64.home_q_np(), dtype=torch.float64)
         target = fk_targets(self._model64, q_home)
-        saved = (self._warm, self._last_cmd, self._last_t, self._warm_prev)
+        saved = (self._warm, self._last_cmd, self._last_t, self._warm_prev, self._hyp, self._filter)
         self._warm, self._last_cmd, self._last_t, self._warm_prev = None, None, None, None
+        if self._hyp is not None:
+            self._hyp = HypothesisSearch(self._model64, self.loss_cfg, self.cfg.hypotheses)
+        if self._filter is not None:
+            self._filter = TargetFilter(self.cfg.filter, self._arm.upper_arm_m + self._arm.forearm_m)
         try:
             for k in range(max(1, frames)):
                 self.solve(target, t_s=k * self.cfg.default_dt_s)
         finally:
-            self._warm, self._last_cmd, self._last_t, self._warm_prev = saved
+            self._warm, self._last_cmd, self._last_t, self._warm_prev, self._hyp, self._filter = saved
         return time.perf_counter() - t0
 
     def _warm_start(self, t_s: float | None) -> np.ndarray:
@@ -179,10 +210,15 @@ class Retargeter:
         return np.minimum(np.maximum(q, self._lo), self._hi)
 
     def _lbfgs(self, target: HumanFrames, cfg: LbfgsConfig, warm: np.ndarray) -> np.ndarray:
+        """The multi-start's best solution; its other solutions (best first) seed the hypotheses."""
         m = self.model
         res = lbfgs_multistart(
-            m, target.unsqueeze(0), self.loss_cfg, cfg, warm=torch.as_tensor(warm[None], dtype=m.dtype, device=m.device)
+            m, target.unsqueeze(0), self.loss_cfg, cfg, warm=torch.as_tensor(warm[None], dtype=m.dtype, device=m.device),
+            return_all=self._hyp is not None,
         )
+        if self._hyp is not None:
+            order = res.loss_all[0].argsort()[1:]
+            self._hyp.seed(res.q_all[0][order].detach().to("cpu", torch.float64).numpy())
         return res.q_rad[0].detach().to("cpu", torch.float64).numpy()
 
     def _fail(self, reason: str, t0: float, mode: str = "") -> RetargetResult:
@@ -194,39 +230,57 @@ class Retargeter:
         if target.batch_shape != torch.Size([]):
             raise ValueError(f"Retargeter.solve takes one frame; got batch shape {tuple(target.batch_shape)}")
         tgt = target.packed()  # (13,) float64: the checks and the native kernel read this
+        side = target.side
         problems = [what for what, mask in packed_problems(tgt, self.cfg.plausibility) if mask]
         if problems:
             return self._fail(f"invalid input: {problems[0]}", t0)
+        stale = self._last_t is not None and t_s is not None and (t_s - self._last_t) > self.cfg.stale_after_s
+        if self._filter is not None:  # only a frame that passed the checks enters the filter
+            if stale:
+                self._filter.reset()
+            tgt = self._filter(tgt, t_s)
+            target = None  # the tensor frame of the filtered target, built below only where a path reads it
         d = tgt[PACKED_SLICES["p_hand_m"]] - self._p_shoulder0
         dist = math.sqrt(float(d @ d))
         if not dist <= self._reach_limit_m:
             return self._fail(f"unreachable: hand {dist:.3f} m from the robot shoulder, reach {self._arm.reach_m:.3f} m", t0)
-        if target.p_hand_m.dtype != torch.float64 or target.p_hand_m.device.type != "cpu":
-            target = target.to(dtype=torch.float64, device="cpu")
-
-        stale = self._last_t is not None and t_s is not None and (t_s - self._last_t) > self.cfg.stale_after_s
         mode = "multistart" if (self._warm is None or stale) else "warm"
+        if target is None:
+            if mode == "multistart" or not self._fused or (self._hyp is not None and not self._hyp.native):
+                target = HumanFrames.from_arrays(*(tgt[sl] for sl in PACKED_SLICES.values()), side=side, dtype=torch.float64)
+        elif target.p_hand_m.dtype != torch.float64 or target.p_hand_m.device.type != "cpu":
+            target = target.to(dtype=torch.float64, device="cpu")
         dt_rate = self._rate_dt(t_s, stale)
+        switched, alt_loss = False, math.nan
         try:  # a solver failure must never escape into a control loop
             if mode == "multistart":
                 seed = self._last_cmd if self._last_cmd is not None else self._model64.home_q_np()
                 # +-2 pi joints: of the solution's equivalent values, the one nearest the last command
                 q = nearest_equivalent(self._lbfgs(target, self.cfg.multistart, seed), seed, self._periodic, self._lo, self._hi)
-            elif self._slsqp is not None:
-                r = self._slsqp.solve(target, self._warm_start(t_s), warm=True)
-                if not r.accepted:
-                    return self._fail(f"solver: SLSQP did not converge ({r.message})", t0, mode)
-                q = r.q_rad
-            elif self._fused:  # the native warm step: solve, clip, rate limit and terms in one call
-                w = self._warm_lbfgs.step(tgt, self._warm_start(t_s), self._last_cmd, dt_rate)
-                if not w.accepted:
-                    return self._fail("solver: warm L-BFGS gave a non-finite loss", t0, mode)
-                return self._accept(w.q_rad, w.cmd_rad, w.rate_limited, w.cmd_terms, mode, t_s, t0)
             else:
-                w = self._warm_lbfgs.solve(target, self._warm_start(t_s), packed=tgt)
-                if not w.accepted:
-                    return self._fail("solver: warm L-BFGS gave a non-finite loss", t0, mode)
-                q = w.q_rad
+                if self._slsqp is not None:
+                    r = self._slsqp.solve(target, self._warm_start(t_s), warm=True)
+                    if not r.accepted:
+                        return self._fail(f"solver: SLSQP did not converge ({r.message})", t0, mode)
+                    q, f_q = r.q_rad, r.loss
+                elif self._fused:  # the native warm step: solve, clip, rate limit and terms in one call
+                    w = self._warm_lbfgs.step(tgt, self._warm_start(t_s), self._last_cmd, dt_rate)
+                    if not w.accepted:
+                        return self._fail("solver: warm L-BFGS gave a non-finite loss", t0, mode)
+                    q, f_q = w.q_rad, w.loss
+                else:
+                    w = self._warm_lbfgs.solve(target, self._warm_start(t_s), packed=tgt)
+                    if not w.accepted:
+                        return self._fail("solver: warm L-BFGS gave a non-finite loss", t0, mode)
+                    q, f_q = w.q_rad, w.loss
+                if self._hyp is not None:
+                    h = self._hyp.update(target, tgt, self._clip(q), f_q, self.cfg.default_dt_s if dt_rate is None else dt_rate)
+                    alt_loss, switched = h.loss, h.switch
+                    if switched:  # another branch stayed better: the stream moves there
+                        q = nearest_equivalent(h.q_rad, self._clip(q), self._periodic, self._lo, self._hi)
+                        self._warm_prev = None  # no velocity carries over into the new branch
+                if self._fused and not switched:
+                    return self._accept(w.q_rad, w.cmd_rad, w.rate_limited, w.cmd_terms, mode, t_s, t0, alt_loss=alt_loss)
         except Exception as exc:
             return self._fail(f"solver error: {type(exc).__name__}: {exc}", t0, mode)
         if not np.all(np.isfinite(q)):
@@ -237,7 +291,7 @@ class Retargeter:
             step = self.cfg.max_speed_scale * self._v_max * dt_rate
             cmd = self._clip(self._last_cmd + np.minimum(np.maximum(q - self._last_cmd, -step), step))
             limited = bool(np.any(np.abs(cmd - q) > 1e-12))
-        return self._accept(q, cmd, limited, self._terms(cmd, target, tgt), mode, t_s, t0)
+        return self._accept(q, cmd, limited, self._terms(cmd, target, tgt), mode, t_s, t0, switched, alt_loss)
 
     def _rate_dt(self, t_s: float | None, stale: bool) -> float | None:
         """The time step (s) of this frame's rate limit, or None where no limit applies (disabled,
@@ -248,11 +302,12 @@ class Retargeter:
             return self.cfg.default_dt_s
         return max(t_s - self._last_t, 0.0)
 
-    def _accept(self, q: np.ndarray, cmd: np.ndarray, limited: bool, terms, mode: str, t_s: float | None, t0: float) -> RetargetResult:
+    def _accept(self, q: np.ndarray, cmd: np.ndarray, limited: bool, terms, mode: str, t_s: float | None, t0: float,
+                switched: bool = False, alt_loss: float = math.nan) -> RetargetResult:  # fmt: skip
         """Take the solution ``q`` and command ``cmd`` (with its ``terms``) as the stream's new state."""
-        self._warm_prev = None if mode == "multistart" else (self._warm, self._last_t)
+        self._warm_prev = None if mode == "multistart" or switched else (self._warm, self._last_t)
         self._warm = q
         self._last_cmd = cmd
         if t_s is not None:
             self._last_t = t_s
-        return RetargetResult(True, "", self.joint_names, cmd, q, *terms, time.perf_counter() - t0, mode, limited)
+        return RetargetResult(True, "", self.joint_names, cmd, q, *terms, time.perf_counter() - t0, mode, limited, switched, alt_loss)

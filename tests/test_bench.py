@@ -59,7 +59,9 @@ def _check_suite(data: dict, robots, with_reference: bool):
                 "retargeter_end_to_end"} | ({"reference_slsqp"} if with_reference else set())
         assert set(live) == want
         e2e = r["live"]["default_chain"]["solvers"]["retargeter_end_to_end"]
-        assert e2e["ee_error_median_mm"] < 1.0  # the product's live frame tracks the reachable stream
+        # the product's live frame tracks the reachable stream, behind it by the input filter's lag
+        # on this fast stream (docs/tracking.md; exact without the filter: tests/test_retargeter.py)
+        assert e2e["ee_error_median_mm"] < 60.0
         for v in live.values():
             assert v["median_ms"] > 0 and v["p99_ms"] >= v["median_ms"] and math.isfinite(v["ee_error_median_mm"])
         assert r["offline"]["multistart"]["frames_per_s"] > 0 and r["offline"]["multistart_exact"]["frames_per_s"] > 0

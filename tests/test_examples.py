@@ -305,6 +305,11 @@ def test_04_custom_urdf_arm(tmp_path):
     arm = demo_arm_motion(fps=fps, duration_s=duration_s)
     p_elbow = p_s + upper_arm_m * unit(arm.p_elbow_m - arm.p_shoulder_m)
     p_hand = p_elbow + forearm_m * unit(arm.p_hand_m - arm.p_elbow_m)
+    # the Retargeter solves (and reports its error against) the target after its input filter
+    from ocra_torch.targets.filter import FilterConfig, filter_frames
+
+    packed = np.concatenate([np.broadcast_to(p_s, p_hand.shape), p_elbow, p_hand, arm.quat_hand_xyzw], axis=1)
+    p_hand = filter_frames(packed, np.arange(T) / fps, FilterConfig(), upper_arm_m + forearm_m)[:, 6:9]
     p_ee = np.array([link_position(fk, dict(zip(joints, qk)), RX200_EE) for qk in q])
     true_ee_m = np.linalg.norm(p_ee - p_hand, axis=1)
     assert np.allclose(ee_m, true_ee_m, atol=2e-4)  # the printed forearm has 0.1 mm steps

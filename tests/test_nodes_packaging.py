@@ -296,6 +296,21 @@ def test_loss_and_retargeter_config_from_parameters():
     assert loss_config(base, SimSettings(beta=0.5, loss_kind="reference")).beta == 0.5
     rc = retargeter_config(SimSettings(max_speed_scale=0.0))
     assert rc.max_speed_scale is None and math.isinf(rc.stale_after_s)
+    assert rc.hypotheses is None  # the branch search is off by default, as in the library
+    assert retargeter_config(SimSettings(hypotheses=5)).hypotheses.num_hypotheses == 5
+    assert rc.filter is not None and retargeter_config(SimSettings(input_filter=False)).filter is None
+
+
+def test_workspace_parameter():
+    from ocra_torch.nodes.control import workspace_param
+    from ocra_torch.targets.normalize import WorkspaceMap
+
+    assert workspace_param("default") is None and workspace_param("") is None
+    assert workspace_param("identity") == WorkspaceMap()
+    assert workspace_param(" 0, -75, 0 ") == WorkspaceMap(rpy_deg=(0.0, -75.0, 0.0))
+    for bad in ("up", "0,-75", "a,b,c"):
+        with pytest.raises(ValueError, match="parameter workspace"):
+            workspace_param(bad)
 
 
 def test_target_maker_mirrors_a_left_arm_and_normalises():

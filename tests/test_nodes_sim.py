@@ -79,6 +79,7 @@ def driver(out_path: str) -> None:
             "--ros-args",
             "--params-file", str(REPO / "config" / "rx200.yaml"),
             "-p", "normalize:=none",  # the FK skeleton is already in the robot's frame and lengths (and: -p beats the file)
+            "-p", "input_filter:=false",  # an exact, noiseless skeleton: tracked without the filter's lag
             "-p", f"watchdog_s:={WATCHDOG_S}",
             "-p", "group_command_topic:=/forward_position_controller/commands",
         ],
@@ -263,3 +264,16 @@ def test_end_to_end_latency(run, capsys):
 
 if __name__ == "__main__" and "--driver" in sys.argv:
     driver(sys.argv[sys.argv.index("--driver") + 1])
+
+
+def test_solve_info_reports_the_multi_hypothesis_search(run):
+    """The solve info carries the branch search's fields; the node runs without the search by
+    default (``hypotheses`` 0): no branch move, no alternative loss."""
+    from ocra_torch.nodes.conversions import SOLVE_INFO_FIELDS
+
+    ix = {k: SOLVE_INFO_FIELDS.index(k) for k in ("ok", "switched", "alt_loss", "switches")}
+    solved = [i for i in run["info"] if i[ix["ok"]] == 1.0]
+    assert len(solved) > 10
+    assert all(len(i) == len(SOLVE_INFO_FIELDS) for i in run["info"])
+    assert all(i[ix["switched"]] == 0.0 and i[ix["switches"]] == 0.0 for i in run["info"])
+    assert all(math.isnan(i[ix["alt_loss"]]) for i in solved)

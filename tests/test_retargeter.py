@@ -196,7 +196,7 @@ def test_predicted_warm_start_moves_on_at_the_last_velocity(rx200, stream, warm_
     model, cfg = rx200
     q_true, targets = stream
     for mode in ("predict", "previous"):
-        rt = Retargeter(model, cfg.loss, RetargeterConfig(warm_solver=warm_solver, warm_start=mode, max_speed_scale=None))
+        rt = Retargeter(model, cfg.loss, RetargeterConfig(warm_solver=warm_solver, warm_start=mode, max_speed_scale=None, filter=None))
         solver = rt._slsqp if warm_solver == "slsqp" else rt._warm_lbfgs
         name = "step" if warm_solver == "lbfgs" and rt._fused else "solve"  # the method the Retargeter calls
         starts, inner = [], getattr(solver, name)
@@ -210,7 +210,7 @@ def test_predicted_warm_start_moves_on_at_the_last_velocity(rx200, stream, warm_
         for i, (k, ratio) in enumerate([(2, 1.0), (3, 2.0), (4, 0.5)], start=1):
             want = sol[k - 1] + ratio * (sol[k - 1] - sol[k - 2]) if mode == "predict" else sol[k - 1]
             np.testing.assert_allclose(starts[i], np.clip(want, model.lower_np, model.upper_np), atol=1e-12)
-        rc = RetargeterConfig(warm_solver=warm_solver, warm_start=mode, max_speed_scale=None)
+        rc = RetargeterConfig(warm_solver=warm_solver, warm_start=mode, max_speed_scale=None, filter=None)
         ee = [r.ee_error_m for r in _run(Retargeter(model, cfg.loss, rc), targets)]
         assert np.median(ee) < 2e-3, (mode, np.median(ee))
 
@@ -221,10 +221,32 @@ def test_result_loss_terms_match_the_tensor_loss(rx200, stream):
 
     model, cfg = rx200
     _, targets = stream
-    rt = Retargeter(model, cfg.loss)
+    rt = Retargeter(model, cfg.loss, RetargeterConfig(filter=None))  # terms at the target as given
     m64 = model.to(dtype=torch.float64)
     for k, r in enumerate(_run(rt, targets[:6])):
         with torch.no_grad():
             t = ocra_loss(m64, torch.from_numpy(r.q_rad), targets[k].to(dtype=torch.float64), cfg.loss)
         np.testing.assert_allclose([r.loss, r.eps_s, r.eps_o, r.eps_ee],
                                    [float(t.total), float(t.eps_s), float(t.eps_o), float(t.eps_ee)], rtol=1e-9, atol=1e-12)
+
+
+def test_a_still_arm_gives_a_still_robot(rx200):
+    """Issue 13's target through the live default: keypoints with 1 cm noise around a fixed pose,
+    10 s at 30 Hz: the gripper travels at most 2 cm; without the filter it travels metres."""
+    from ocra_torch.targets.normalize import normalize_to_robot
+
+    model, cfg = rx200
+    rng = np.random.default_rng(0)
+    T = 300
+    s, e, h = np.array([0.0, -0.2, 1.4]), np.array([0.08, -0.22, 1.15]), np.array([0.33, -0.22, 1.12])
+    noisy = [p + rng.normal(0.0, 0.01, (T, 3)) for p in (s, e, h)]
+    human = HumanFrames.from_arrays(*noisy, np.tile([0.0, 0.0, 0.0, 1.0], (T, 1)))
+    targets = normalize_to_robot(human, model.proportions())
+    travel = {}
+    for name, rcfg in (("filtered", RetargeterConfig()), ("raw", RetargeterConfig(filter=None))):
+        rt = Retargeter(model, cfg.loss, rcfg)
+        q = np.array([rt.solve(targets[k], k / 30.0).q_rad for k in range(T)])
+        p_ee = model.fk(torch.as_tensor(q)).p_root_chain[:, -1].numpy()
+        travel[name] = float(np.linalg.norm(np.diff(p_ee[30:], axis=0), axis=1).sum())  # after the first second
+    assert travel["filtered"] <= 0.02 * (T - 30) / 300, travel
+    assert travel["raw"] > 20 * travel["filtered"], travel

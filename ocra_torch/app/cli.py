@@ -71,11 +71,70 @@ def _add_tool_axes_arg(p: argparse.ArgumentParser) -> None:
                    help="the EE link axes the gripper points and closes along, e.g. +z,+y (default: the robot's; +x,+y)")
 
 
+def _three_floats(what: str):
+    """An argparse type: three comma-separated finite numbers (``what`` names them in errors)."""
+
+    def parse(text: str) -> tuple[float, float, float]:
+        try:
+            values = tuple(float(v) for v in text.split(","))
+        except ValueError:
+            values = ()
+        if len(values) != 3 or not all(v == v and abs(v) != float("inf") for v in values):
+            raise argparse.ArgumentTypeError(f"expected {what}: three comma-separated finite numbers, got {text!r}")
+        return values
+
+    parse.__name__ = what
+    return parse
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return value
+
+
+def _add_workspace_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("workspace map: where the human arm lands about the robot shoulder (docs/robots.md)")
+    g.add_argument("--workspace", choices=("default", "identity"), default=None,
+                   help="default: the robot's own map (its YAML's workspace:); identity: none, the reference's normalisation")
+    g.add_argument("--workspace-rpy", type=_three_floats("R,P,Y degrees"), default=None, metavar="R,P,Y",
+                   help="instead: turn the arm by roll, pitch, yaw degrees about the robot shoulder (e.g. 0,-75,0: raised 75 deg forward)")
+    g.add_argument("--workspace-offset", type=_three_floats("X,Y,Z metres"), default=None, metavar="X,Y,Z",
+                   help="instead: move the target elbow and hand by X,Y,Z m (robot root frame)")
+    g.add_argument("--workspace-scale", type=_positive_float, default=None, metavar="S",
+                   help="instead: scale the arm by S (uniform and metric normalisation only)")
+
+
+def _workspace(args: argparse.Namespace):
+    """``(given, map)`` from the workspace flags: ``given`` False when none is set; ``map`` None
+    for the robot's default, else the WorkspaceMap (``--workspace-*`` build one, unset parts the identity's)."""
+    from ..model.robot import WorkspaceMap
+
+    choice = getattr(args, "workspace", None)
+    parts = [getattr(args, f"workspace_{k}", None) for k in ("rpy", "offset", "scale")]
+    if any(v is not None for v in parts):
+        if choice is not None:
+            raise ValueError(f"--workspace {choice} and --workspace-rpy / -offset / -scale exclude each other: give one")
+        rpy, offset, scale = parts
+        return True, WorkspaceMap(rpy or (0.0, 0.0, 0.0), offset or (0.0, 0.0, 0.0), 1.0 if scale is None else scale)
+    if choice is None:
+        return False, None
+    return True, (WorkspaceMap() if choice == "identity" else None)
+
+
 def _load(args: argparse.Namespace, dtype=torch.float64):
     from ..robots import load_robot
 
+    _, workspace = _workspace(args)  # None: the robot's default
+    if workspace is not None and workspace.scale != 1.0:  # demo and live normalise in direction mode
+        raise ValueError(f"--workspace-scale {workspace.scale:g}: ocra {args.command} normalises in direction mode, where the "
+                         "lengths are the robot's; leave it out (scale applies to uniform / metric, ocra retarget --config)")
     return load_robot(args.robot, urdf=args.urdf, ee_link=args.ee, chain=args.chain, tool_axes=args.tool_axes, dtype=dtype,
-                      device=args.device)
+                      device=args.device, workspace=workspace)
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -124,6 +183,21 @@ def cmd_parity(args: argparse.Namespace) -> int:
     return 0
 
 
+def _filter_args(r, args: argparse.Namespace):
+    """``ocra retarget``'s input-filter flags applied to RetargetConfig ``r``."""
+    from ..targets.filter import FilterConfig
+
+    flags = {"min_cutoff_hz": ("--filter-min-cutoff", args.filter_min_cutoff), "beta": ("--filter-beta", args.filter_beta),
+             "deadband": ("--deadband", args.deadband)}
+    tuned = {k: v for k, (_, v) in flags.items() if v is not None}
+    if args.no_filter:
+        if tuned:
+            given = ", ".join(flags[k][0] for k in tuned)
+            raise ValueError(f"--no-filter turns the input filter off; it cannot take {given} as well")
+        return replace(r, filter=None)
+    return replace(r, filter=replace(r.filter or FilterConfig(), **tuned)) if tuned else r
+
+
 def cmd_retarget(args: argparse.Namespace) -> int:
     from ..offline.runner import load_offline_config, run_batch
 
@@ -146,6 +220,10 @@ def cmd_retarget(args: argparse.Namespace) -> int:
         r = replace(r, multistart=replace(r.multistart, num_starts=args.starts))
     if args.sweeps is not None:
         r = replace(r, sweeps=args.sweeps)
+    r = _filter_args(r, args)
+    given, workspace = _workspace(args)
+    if given:
+        r = replace(r, normalize=replace(r.normalize, workspace=workspace))
     inp = cfg.input if args.side is None else replace(cfg.input, side=args.side)
     if args.units is not None:
         inp = replace(inp, units=args.units)
@@ -199,6 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--loss", choices=("exact", "reference"), default="exact", help="loss variant (default exact)")
     _add_warm_solver_arg(p)
     p.add_argument("--device", default="cpu", help="torch device for the multi-start solve (cpu, cuda)")
+    _add_workspace_args(p)
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser(
@@ -227,12 +306,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--starts", type=int_at_least(1), default=None, help="multi-start K, >= 1 (default 8)")
     p.add_argument("--sweeps", type=int_at_least(0), default=None,
                    help="multistart mode: up to N >= 0 propagation sweeps along each chunk after the multi-start (default 0; CPU)")
+    p.add_argument("--no-filter", action="store_true",
+                   help="retarget the targets as read: no One Euro filter and deadband (docs/offline.md, Input filtering)")
+    p.add_argument("--filter-min-cutoff", type=float, default=None, metavar="HZ",
+                   help="input filter: the One Euro filter's cutoff at rest (default 0.6 Hz)")
+    p.add_argument("--filter-beta", type=float, default=None, metavar="B",
+                   help="input filter: the cutoff's rise with speed, Hz per arm length/s (default 6.8; higher: less lag, more jitter)")
+    p.add_argument("--deadband", type=float, default=None, metavar="FRACTION",
+                   help="input filter: each keypoint's deadband, a fraction of the robot's arm length (default 0.09; 0: none)")
     p.add_argument("--no-rrd", action="store_true", help="do not write the rerun recording")
     p.add_argument("--no-plot", action="store_true", help="do not write the PNG plot")
     p.add_argument("--bag", action="store_true", help="also write a rosbag2 of sensor_msgs/JointState")
     p.add_argument("--force", action="store_true", help="redo inputs whose outputs are already complete (their own folders only)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--debug", action="store_true", help="print the traceback of each failed input")
+    _add_workspace_args(p)
     p.set_defaults(func=cmd_retarget)
 
     p = sub.add_parser("live", help="camera/video/synthetic arm -> tracker -> retargeter -> rerun viewer, no ROS")
@@ -250,6 +338,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preview", action="store_true", help="show the camera image with the skeleton (c: calibrate, q: quit)")
     _add_warm_solver_arg(p)
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1: fastest for one-frame solves)")
+    _add_workspace_args(p)
     p.set_defaults(func=cmd_live)
 
     p = sub.add_parser("robots", help="list the built-in robots")
@@ -274,8 +363,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quality-random", type=int, default=400, help="quality section: random reachable targets (default 400)")
     p.add_argument("--quality-clip-frames", type=int, default=None, help="quality section: frames per motion clip (default all)")
     p.add_argument("--best-of", type=int, default=256, help="quality section: starts of the best-known solve (default 256)")
-    p.add_argument("--motion-dir", "--motion", dest="motion_dir", default=None, metavar="DIR",
+    p.add_argument("--motion-dir", dest="motion_dir", default=None, metavar="DIR",
                    help="BVH clips: quality sections (default ../shared/motion); --offline (default the demo motion)")
+    p.add_argument("--motion", default=None, metavar="DIR",
+                   help="instead: fidelity on the BVH clips of DIR per clip and robot (per-frame best, live, offline, reference; "
+                        "docs/benchmarks.md); with --offline: that bench's clips")
+    p.add_argument("--motion-robots", default="rx200,panda,ur5,so101", help="with --motion: robots (default rx200,panda,ur5,so101)")
+    p.add_argument("--motion-frames", type=int_at_least(4), default=None, metavar="N",
+                   help="with --motion: the first N >= 4 frames of each clip (default all)")
+    p.add_argument("--motion-best-of", type=int_at_least(1), default=64, metavar="K",
+                   help="with --motion: starts of the per-frame best's multi-start (default 64)")
     p.add_argument("--backend", default="auto", choices=("auto", "torch", "native"), help="multi-start backend (default auto)")
     p.add_argument(
         "--offline", action="store_true",
