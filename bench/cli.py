@@ -10,11 +10,13 @@ from .config import SUITE, BenchConfig
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    """``--offline`` and ``--quality`` run their own measurement; otherwise the chosen sections."""
+    """``--offline``, ``--quality`` and ``--motion`` run their own measurement; otherwise the chosen sections."""
     if args.offline:
         return _bench_offline(args)
     if args.quality:
         return _bench_quality(args)
+    if getattr(args, "motion", None):
+        return _bench_motion(args)
     from .run import run_bench
 
     if args.sections:
@@ -72,9 +74,32 @@ def _bench_quality(args: argparse.Namespace) -> int:
     results = run_quality(cfg)
     md = format_markdown(results)
     print(md.split("### Targets", 1)[-1].strip() if "### Targets" in md else "")
+    return _write_results(args, results, md)
+
+
+def _write_results(args: argparse.Namespace, results: dict, md: str) -> int:
+    """``--json`` and ``--markdown`` (default: beside the JSON) of a section's results."""
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))
     md_path = args.markdown or (str(Path(args.json).with_suffix(".md")) if args.json else None)
     if md_path:
         Path(md_path).write_text(md)
     return 0
+
+
+def _bench_motion(args: argparse.Namespace) -> int:
+    """``--motion DIR``: fidelity per clip and robot (``bench/motion.py``); prints the tables."""
+    from .motion import MotionBenchConfig, format_markdown, run_motion_bench
+
+    if not Path(args.motion).is_dir():
+        raise FileNotFoundError(f"{args.motion}: not a folder (--motion takes a folder of .bvh clips)")
+    cfg = MotionBenchConfig(
+        robots=tuple(r for r in args.motion_robots.split(",") if r),
+        max_frames=args.motion_frames,
+        best_of=args.motion_best_of,
+        backend=args.backend,
+    )
+    results = run_motion_bench(args.motion, cfg, echo=lambda s: print(s, flush=True))
+    md = format_markdown(results)
+    print(md)
+    return _write_results(args, results, md)
