@@ -115,7 +115,7 @@ def format_summary(out: DemoOutput) -> str:
         f"  solved        {s['valid_frames']}/{s['frames']} frames; first solve multi-start, then warm-started",
         f"  solve time    median {np.median(ms):.2f} ms, p99 {np.percentile(ms, 99):.2f} ms, first {ms[0]:.1f} ms",
         f"  EE error      median {s['ee_error_median_m'] * 1e3:.2f} mm, p95 {s['ee_error_p95_m'] * 1e3:.2f} mm "
-        "(to the normalised hand target)",
+        "(to the normalised hand target after the input filter)",
         f"  orientation   median error {s['eps_o_median'] * 180:.2f} deg",
         f"  mean loss     {s['loss_mean']:.3g}",
         f"  wall time     {out.wall_time_s:.1f} s",

@@ -3,7 +3,7 @@
 A warm-started per-frame solver follows the branch it started in (elbow up or down, wrist
 flipped, a redundant arm's null-space posture) even when another branch fits the operator's
 arm far better: on the shared clips the warm solution ends worse than the per-frame best on
-28 % (rx200) and 36 % (panda) of frames, and a branch is only ever chosen on the first frame.
+28 % (rx200) and 45 % (panda) of frames, and a branch is only ever chosen on the first frame.
 
 :class:`HypothesisSearch` keeps ``num_hypotheses`` other solutions and moves every one of them
 on with the stream: each frame, all of them are warm-solved against the new target in one
@@ -37,10 +37,11 @@ from .reparam import START_MARGIN, Reparam
 class HypothesisConfig:
     """The live multi-hypothesis search (``RetargeterConfig.hypotheses``; None turns it off)."""
 
-    # Measured on the shared clips (1,224 frames, live at 30 Hz; docs/solvers.md): frames whose
-    # solution is worse than the per-frame best by > 1e-4, rx200 / panda: 27.6 / 36.0 % without
-    # the search, 0.8 / 3.1 % with these and hold_per_travel 0; 8 hypotheses: 1.9 / 4.3 %; 12
-    # with 20 iterations: 1.3 / 4.0 %. hold_per_travel (1.0) keeps the moves that pay.
+    # Measured on the shared clips (1,224 frames, live at 30 Hz; python bench/hypotheses.py,
+    # docs/solvers.md): frames whose solution is worse than the per-frame best by > 1e-4,
+    # rx200 / panda: 27.6 / 45.4 % without the search, 0.8 / 3.0 % with these and
+    # hold_per_travel 0 (before the panda's workspace map: 8 hypotheses 1.9 / 4.3 %, 12 with
+    # 20 iterations 1.3 / 4.0 %, against 0.8 / 3.1 % with 12 and 30).
     num_hypotheses: int = 12  # other branches tracked beside the warm solution
     max_iter: int = 30  # L-BFGS iterations per hypothesis and frame
     # a hypothesis must beat the warm solution's loss by margin_abs + margin_rel * loss ...
@@ -50,8 +51,8 @@ class HypothesisConfig:
     # ... and for this multiple of the time the move takes at the URDF joint velocities (a far
     # branch must stay better for longer than the trip there takes: the command is off the
     # target on the way); 0: hold_frames alone
-    # Without it (0) the stream moved 40 / 82 times on the clips and the commanded hand ended
-    # farther from the target (median 74 -> 110 / 110 -> 281 mm); on the built-in demo it
+    # Without it (0) the stream moved 40 / 98 times on the clips and the commanded hand ended
+    # farther from the target (median 74 -> 110 / 82 -> 253 mm); on the built-in demo it
     # oscillated between branches (rx200 EE median 34 -> 603 mm).
     hold_per_travel: float = 1.0
     # a re-seeded slot converges over this many frames before it may be re-seeded for being the worst
