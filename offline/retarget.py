@@ -39,6 +39,7 @@ from ..solvers.slsqp import SlsqpConfig
 from ..io.trajectory import Trajectory
 from .sequence import (
     SequenceConfig,
+    carry_candidates,
     enforce_velocity,
     refine_path,
     retime,
@@ -180,6 +181,39 @@ def _solve_multistart(model, targets, valid, loss, cfg, progress) -> np.ndarray:
     return q
 
 
+def _frame_loss(model: RobotModel, targets: HumanFrames, sel: np.ndarray, loss: LossConfig, cfg: RetargetConfig):
+    """``loss_at(t, q (m, dof)) -> (m,)``: the loss of configurations at frame ``sel[t]`` (the native
+    kernel where the multi-start runs on it, else the torch definition)."""
+    tgt = targets[torch.as_tensor(sel, device=model.device)]
+    if resolve_backend(cfg.multistart, model) == "native":
+        obj, packed = native.objective_for(model, loss), native.target_array(tgt)
+        return lambda t, q: obj.evaluate(q, packed[t])[0]
+
+    def loss_at(t: int, q: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            qt = torch.as_tensor(q, dtype=model.dtype, device=model.device)
+            return ocra_loss(model, qt, tgt[t], loss).total.cpu().to(torch.float64).numpy()
+
+    return loss_at
+
+
+def _polish(model, targets, sel, loss, cfg, cand_q, cand_loss, k_own: int) -> tuple[np.ndarray, np.ndarray]:
+    """The carried candidates (columns ``k_own:``) re-solved at their own frame: a short warm
+    L-BFGS from each (``sequence.carry_iters`` iterations), so they are that frame's local optima
+    as the multi-start's own are; slots with no carried candidate keep their infinite loss."""
+    carried = cand_q[:, k_own:]
+    N, M, n = carried.shape
+    lc = LbfgsConfig(num_starts=M, max_iter=cfg.sequence.carry_iters, restart_every=0, backend=cfg.multistart.backend)
+    tgt = targets[torch.as_tensor(sel, device=model.device)]
+    res = lbfgs_multistart(model, tgt, loss, lc, warm=torch.as_tensor(carried, dtype=model.dtype, device=model.device),
+                           return_all=True)  # fmt: skip
+    q = res.q_all.detach().cpu().to(torch.float64).numpy()
+    f = res.loss_all.detach().cpu().to(torch.float64).numpy()
+    empty = ~np.isfinite(cand_loss[:, k_own:])
+    f = np.where(empty | ~np.isfinite(f), np.inf, f)
+    return np.concatenate([cand_q[:, :k_own], q], axis=1), np.concatenate([cand_loss[:, :k_own], f], axis=1)
+
+
 def _solve_sequence(model, targets, valid, t_s, loss, cfg, progress) -> tuple[np.ndarray, np.ndarray, int]:
     """Returns ``(q (T, dof), output times (T,), frames moved by the velocity clip)``."""
     T, n = len(valid), model.dof
@@ -203,6 +237,10 @@ def _solve_sequence(model, targets, valid, t_s, loss, cfg, progress) -> tuple[np
             t_sel = t_s[sel]
             # full-turn joints: chosen in one canonical turn, then each takes the equivalent nearest the frame before
             cand_q = canonical(cand_q, periodic, lo, hi)
+            if scfg.carry and scfg.timing == "source":
+                cand_q, cand_loss = carry_candidates(cand_q, cand_loss, _frame_loss(model, targets, sel, loss, cfg))
+                cand_q, cand_loss = _polish(model, targets, sel, loss, cfg, cand_q, cand_loss, res.q_all.shape[1])
+                cand_q = canonical(cand_q, periodic, lo, hi)
             q_from = None if q_prev is None else canonical(q_prev, periodic, lo, hi)
             pick = select_path(cand_q, cand_loss, t_sel, v_max, continuous, scfg, q_from, t_prev)
             path = unwrap_path(cand_q[np.arange(len(sel)), pick], periodic, q_prev, lo, hi)

@@ -56,11 +56,21 @@ class SequenceConfig:
     # 'retime': keep each frame's best pose and stretch the time between frames where the
     # robot needs longer than the human took (the output clock then runs slower than the clip's).
     timing: str = "source"
+    # source timing: carry each frame's best candidates into its neighbours' (carry_candidates),
+    # re-solved there: no forced jump where one frame's multi-start missed a branch the frames
+    # around it found (a still target: gripper travel 2.9 m -> 0 on the ur5, 1.2 m -> 0 on the
+    # panda in 10 s). Off by default: on the shared clips it raised the rx200's mean loss at the
+    # source clock on three of five clips (byebye 29.7x -> 40.5x the per-frame best, call 2.5x ->
+    # 4.4x, punch 3.0x -> 3.2x) while lowering the panda's (byebye 2462x -> 1687x, slash 58x -> 37x)
+    carry: bool = False
+    carry_iters: int = 30  # L-BFGS iterations that re-solve each carried candidate at its frame
     w_time: float = 0.03  # retime: loss units per second of added time, in the selection
 
     def __post_init__(self) -> None:
         if not self.velocity_scale > 0:
             raise ValueError(f"velocity_scale must be > 0, got {self.velocity_scale}")
+        if self.carry_iters < 1:
+            raise ValueError(f"carry_iters must be an integer >= 1, got {self.carry_iters}")
         if self.timing not in ("source", "retime"):
             raise ValueError(f"timing must be 'source' or 'retime', got {self.timing!r}")
         if not 0 < self.refine_speed_fraction <= 1:
@@ -88,6 +98,52 @@ def velocity_violations(
     bad = (d > v_max * dt * (1 + tol) + 1e-12).any(axis=1)
     out[idx[1:][bad] - 1] = True
     return out
+
+
+def carry_candidates(
+    cand_q: np.ndarray, cand_loss: np.ndarray, loss_at: Callable[[int, np.ndarray], np.ndarray], keep: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The candidates ``(T, K, dof)`` / losses ``(T, K)`` with, per frame, ``keep`` (K) more carried
+    from the frame before and ``keep`` from the frame after: ``(T, 3 K, dof)``, ``(T, 3 K)``.
+
+    A frame's multi-start can miss a branch that its neighbours found; the path selection could
+    then only leave that branch in a jump, which the velocity limit turns into a trip through
+    worse poses and back (measured: a still target moved the ur5's gripper 2.9 m in 10 s). The
+    forward pass carries, into each frame, the ``keep`` best (each configuration once) of the frame
+    before's own and carried candidates, re-scored on this frame by ``loss_at(t, q (m, dof)) ->
+    (m,)``; the backward pass
+    does the same from the frame after. Rows with no finite loss (gaps) carry nothing across.
+    """
+    T, K, n = cand_q.shape
+    keep = K if keep is None else keep
+    parts = []
+    for order in (range(T), range(T - 1, -1, -1)):
+        # unfilled slots: copies of the frame's own first candidates at an infinite loss (never
+        # chosen, but finite joints for the path selection's step costs)
+        q_c = np.repeat(cand_q[:, :1], keep, axis=1)
+        l_c = np.full((T, keep), np.inf)
+        prev = None
+        for t in order:
+            if prev is not None and np.isfinite(cand_loss[t]).any():
+                pool = np.concatenate([cand_q[prev], q_c[prev]])
+                ok = np.isfinite(pool).all(axis=1)
+                if ok.any():
+                    f = np.full(len(pool), np.inf)
+                    f[ok] = loss_at(t, pool[ok])
+                    f = np.where(np.isfinite(f), f, np.inf)
+                    best: list[int] = []  # the lowest losses, each configuration once
+                    for i in np.argsort(f, kind="stable"):
+                        if not np.isfinite(f[i]) or len(best) == keep:
+                            break
+                        if all(np.abs(pool[i] - pool[j]).max() > 1e-9 for j in best):
+                            best.append(int(i))
+                    q_c[t, : len(best)], l_c[t, : len(best)] = pool[best], f[best]
+            if np.isfinite(cand_loss[t]).any():
+                prev = t
+        parts.append((q_c, l_c))
+    q_all = np.concatenate([cand_q] + [p[0] for p in parts], axis=1)
+    l_all = np.concatenate([np.where(np.isfinite(cand_loss), cand_loss, np.inf)] + [p[1] for p in parts], axis=1)
+    return q_all, l_all
 
 
 def select_path(

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from ocra_torch import native
 from ocra_torch.targets.human import HumanFrames
 from ocra_torch.loss.terms import LossConfig
 from ocra_torch.targets.normalize import IDENTITY, NormalizeConfig
@@ -145,3 +146,31 @@ def test_multistart_sweeps_carry_solutions_along_the_clip(rx200):
         RetargetConfig(sweeps=-1)
     with pytest.raises(ValueError, match="native CPU kernels"):
         retarget_clip(rx200.to(torch.float32), t, tgt, LossConfig(), replace(weak, sweeps=2))
+
+
+@pytest.mark.parametrize("robot", ["ur5", "panda"])
+def test_sequence_mode_holds_still_on_a_still_target(robot):
+    """A constant target (no noise, no filter): sequence mode with the candidates carried between
+    frames (``SequenceConfig(carry=True)``) does not move the robot. Without it one frame's
+    multi-start can miss the branch the others had, and the path leaves it in a jump that the
+    velocity limit turns into a trip: 2.9 m of gripper travel on the ur5 and 1.2 m on the panda in
+    10 s (the default still does: carry is off by default, docs/offline.md)."""
+    from ocra_torch.offline.sequence import SequenceConfig
+    from ocra_torch.robots import load_robot
+
+    if not native.available():  # 300 frames x 8 starts on the torch L-BFGS: minutes, not seconds
+        pytest.skip(f"runs on the native kernel: {native.error()}")
+
+    model, rc = load_robot(robot)
+    T = 300
+    t = np.arange(T) / 30.0
+    s = np.array([0.0, -0.2, 1.4])
+    e = s + [0.03, 0.0, -0.27]
+    h = e + [0.24, 0.0, -0.05]
+    frames = HumanFrames.from_arrays(np.tile(s, (T, 1)), np.tile(e, (T, 1)), np.tile(h, (T, 1)), np.tile([0, 0, 0, 1.0], (T, 1)))
+    r = retarget_clip(model, t, frames, rc.loss, RetargetConfig(filter=None, sequence=SequenceConfig(carry=True)))
+    p_ee = model.fk(torch.as_tensor(r.trajectory.q_rad)).p_root_chain[:, -1].numpy()
+    travel_m = float(np.linalg.norm(np.diff(p_ee, axis=0), axis=1).sum())
+    assert travel_m < 1e-3, travel_m
+    loss = r.trajectory.loss
+    assert loss.max() - loss.min() < 1e-6  # one pose, held

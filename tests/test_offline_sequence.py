@@ -198,3 +198,22 @@ def test_config_errors():
         SequenceConfig(timing="fast")
     with pytest.raises(ValueError, match="velocity_scale"):
         SequenceConfig(velocity_scale=0)
+
+
+def test_carry_candidates_brings_a_missed_branch_into_the_frame():
+    """Frame 1's own candidates miss the branch (q = 0) that frames 0 and 2 found: the forward and
+    backward passes carry it in, re-scored on frame 1, so the path need not jump."""
+    from ocra_torch.offline.sequence import carry_candidates
+
+    cand_q = np.array([[[0.0], [3.0]], [[3.0], [2.9]], [[0.0], [3.0]]])  # (T=3, K=2, dof=1)
+    cand_loss = np.array([[0.1, 0.5], [0.5, 0.6], [0.1, 0.5]])
+    q, f = carry_candidates(cand_q, cand_loss, lambda t, qs: 0.1 + np.abs(qs[:, 0]) / 30.0)
+    assert q.shape == (3, 6, 1) and f.shape == (3, 6)
+    np.testing.assert_array_equal(q[:, :2], cand_q)  # the own candidates first, unchanged
+    # frame 1 now holds q = 0 with its loss on frame 1, from the frame before and the frame after
+    carried = q[1, 2:, 0][np.isfinite(f[1, 2:])]
+    assert 0.0 in q[1, 2:4, 0] and 0.0 in q[1, 4:6, 0]
+    assert np.all(f[1][q[1, :, 0] == 0.0] == 0.1) and len(set(q[1, 2:4, 0])) == 2  # each configuration once a pass
+    assert len(carried) == 4
+    assert np.isinf(f[0, 2:4]).all()  # nothing before the first frame to carry forward
+    assert np.isinf(f[2, 4:6]).all()  # nor after the last backward
