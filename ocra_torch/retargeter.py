@@ -137,8 +137,7 @@ class Retargeter:
         self._lo, self._hi = self._model64.lower_np, self._model64.upper_np
         self._periodic = periodic_mask(self._model64)
         self._q_initial = None if q_initial_rad is None else self._clip(np.asarray(q_initial_rad, dtype=np.float64))
-        self._hyp = HypothesisSearch(self._model64, loss, cfg.hypotheses) if search_runs(cfg.hypotheses) else None
-        self._filter = None if cfg.filter is None else TargetFilter(cfg.filter, self._arm.upper_arm_m + self._arm.forearm_m)
+        self._hyp, self._filter = self._stream_parts()
         self.reset()
 
     @property
@@ -156,6 +155,12 @@ class Retargeter:
         if self._filter is not None:
             self._filter.reset()
 
+    def _stream_parts(self) -> tuple[HypothesisSearch | None, TargetFilter | None]:
+        """A fresh branch search and input filter, each where the config asks for it."""
+        cfg = self.cfg
+        hyp = HypothesisSearch(self._model64, self.loss_cfg, cfg.hypotheses) if search_runs(cfg.hypotheses) else None
+        return hyp, None if cfg.filter is None else TargetFilter(cfg.filter, self._arm.arm_m)
+
     @property
     def switches(self) -> int:
         """How often the stream moved to another IK branch since the last :meth:`reset`."""
@@ -172,10 +177,7 @@ class Retargeter:
         target = fk_targets(self._model64, q_home)
         saved = (self._warm, self._last_cmd, self._last_t, self._warm_prev, self._hyp, self._filter)
         self._warm, self._last_cmd, self._last_t, self._warm_prev = None, None, None, None
-        if self._hyp is not None:
-            self._hyp = HypothesisSearch(self._model64, self.loss_cfg, self.cfg.hypotheses)
-        if self._filter is not None:
-            self._filter = TargetFilter(self.cfg.filter, self._arm.upper_arm_m + self._arm.forearm_m)
+        self._hyp, self._filter = self._stream_parts()
         try:
             for k in range(max(1, frames)):
                 self.solve(target, t_s=k * self.cfg.default_dt_s)
@@ -274,10 +276,11 @@ class Retargeter:
                         return self._fail("solver: warm L-BFGS gave a non-finite loss", t0, mode)
                     q, f_q = w.q_rad, w.loss
                 if self._hyp is not None:
-                    h = self._hyp.update(target, tgt, self._clip(q), f_q, self.cfg.default_dt_s if dt_rate is None else dt_rate)
+                    q_in = self._clip(q)
+                    h = self._hyp.update(target, tgt, q_in, f_q, self.cfg.default_dt_s if dt_rate is None else dt_rate)
                     alt_loss, switched = h.loss, h.switch
                     if switched:  # another branch stayed better: the stream moves there
-                        q = nearest_equivalent(h.q_rad, self._clip(q), self._periodic, self._lo, self._hi)
+                        q = nearest_equivalent(h.q_rad, q_in, self._periodic, self._lo, self._hi)
                         self._warm_prev = None  # no velocity carries over into the new branch
                 if self._fused and not switched:
                     return self._accept(w.q_rad, w.cmd_rad, w.rate_limited, w.cmd_terms, mode, t_s, t0, alt_loss=alt_loss)

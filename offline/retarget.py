@@ -128,7 +128,7 @@ def prepare_targets(
         targets.side,
     )
     if cfg.filter is not None:
-        x = filter_frames(targets.packed(), np.asarray(t_s, dtype=np.float64), cfg.filter, arm.upper_arm_m + arm.forearm_m)
+        x = filter_frames(targets.packed(), np.asarray(t_s, dtype=np.float64), cfg.filter, arm.arm_m)
         # back to the model's dtype / device; NaN rows stay NaN
         x_t = torch.as_tensor(x, dtype=model.dtype, device=model.device)
         targets = HumanFrames(*(x_t[:, sl] for sl in PACKED_SLICES.values()), targets.side)
@@ -181,10 +181,9 @@ def _solve_multistart(model, targets, valid, loss, cfg, progress) -> np.ndarray:
     return q
 
 
-def _frame_loss(model: RobotModel, targets: HumanFrames, sel: np.ndarray, loss: LossConfig, cfg: RetargetConfig):
-    """``loss_at(t, q (m, dof)) -> (m,)``: the loss of configurations at frame ``sel[t]`` (the native
-    kernel where the multi-start runs on it, else the torch definition)."""
-    tgt = targets[torch.as_tensor(sel, device=model.device)]
+def _frame_loss(model: RobotModel, tgt: HumanFrames, loss: LossConfig, cfg: RetargetConfig):
+    """``loss_at(t, q (m, dof)) -> (m,)``: the loss of configurations at frame ``t`` of the chunk's
+    targets ``tgt`` (the native kernel where the multi-start runs on it, else the torch definition)."""
     if resolve_backend(cfg.multistart, model) == "native":
         obj, packed = native.objective_for(model, loss), native.target_array(tgt)
         return lambda t, q: obj.evaluate(q, packed[t])[0]
@@ -197,14 +196,13 @@ def _frame_loss(model: RobotModel, targets: HumanFrames, sel: np.ndarray, loss: 
     return loss_at
 
 
-def _polish(model, targets, sel, loss, cfg, cand_q, cand_loss, k_own: int) -> tuple[np.ndarray, np.ndarray]:
+def _polish(model, tgt, loss, cfg, cand_q, cand_loss, k_own: int) -> tuple[np.ndarray, np.ndarray]:
     """The carried candidates (columns ``k_own:``) re-solved at their own frame: a short warm
     L-BFGS from each (``sequence.carry_iters`` iterations), so they are that frame's local optima
     as the multi-start's own are; slots with no carried candidate keep their infinite loss."""
     carried = cand_q[:, k_own:]
     N, M, n = carried.shape
     lc = LbfgsConfig(num_starts=M, max_iter=cfg.sequence.carry_iters, restart_every=0, backend=cfg.multistart.backend)
-    tgt = targets[torch.as_tensor(sel, device=model.device)]
     res = lbfgs_multistart(model, tgt, loss, lc, warm=torch.as_tensor(carried, dtype=model.dtype, device=model.device),
                            return_all=True)  # fmt: skip
     q = res.q_all.detach().cpu().to(torch.float64).numpy()
@@ -231,15 +229,16 @@ def _solve_sequence(model, targets, valid, t_s, loss, cfg, progress) -> tuple[np
         span = np.arange(s, e_look)
         sel = span[valid[s:e_look]]
         if len(sel):
-            res = _multistart_chunk(model, targets[torch.as_tensor(sel, device=model.device)], loss, cfg, True)
+            tgt = targets[torch.as_tensor(sel, device=model.device)]  # the chunk's usable frames
+            res = _multistart_chunk(model, tgt, loss, cfg, True)
             cand_q = res.q_all.detach().cpu().to(torch.float64).numpy()
             cand_loss = res.loss_all.detach().cpu().to(torch.float64).numpy()
             t_sel = t_s[sel]
             # full-turn joints: chosen in one canonical turn, then each takes the equivalent nearest the frame before
             cand_q = canonical(cand_q, periodic, lo, hi)
             if scfg.carry and scfg.timing == "source":
-                cand_q, cand_loss = carry_candidates(cand_q, cand_loss, _frame_loss(model, targets, sel, loss, cfg))
-                cand_q, cand_loss = _polish(model, targets, sel, loss, cfg, cand_q, cand_loss, res.q_all.shape[1])
+                cand_q, cand_loss = carry_candidates(cand_q, cand_loss, _frame_loss(model, tgt, loss, cfg))
+                cand_q, cand_loss = _polish(model, tgt, loss, cfg, cand_q, cand_loss, res.q_all.shape[1])
                 cand_q = canonical(cand_q, periodic, lo, hi)
             q_from = None if q_prev is None else canonical(q_prev, periodic, lo, hi)
             pick = select_path(cand_q, cand_loss, t_sel, v_max, continuous, scfg, q_from, t_prev)
@@ -247,7 +246,6 @@ def _solve_sequence(model, targets, valid, t_s, loss, cfg, progress) -> tuple[np
             if scfg.timing == "source":
                 path, _ = enforce_velocity(path, t_sel, v_max, model.lower_np, model.upper_np, q_prev, t_prev)
                 if scfg.refine:
-                    tgt = targets[torch.as_tensor(sel, device=model.device)]
                     q_init = torch.as_tensor(path, dtype=model.dtype, device=model.device)
                     path = refine_path(model, tgt, q_init, t_sel, loss, scfg, q_prev, t_prev)
                     path = path.cpu().to(torch.float64).numpy()

@@ -86,6 +86,11 @@ class ArmProportions:
     reach_m: float  # largest shoulder -> EE distance found over the joint range
     workspace: WorkspaceMap = field(default_factory=WorkspaceMap)
 
+    @property
+    def arm_m(self) -> float:
+        """Upper arm + forearm (m): the arm's length along its segments."""
+        return self.upper_arm_m + self.forearm_m
+
 
 @dataclass(frozen=True)
 class _FrameSpec:

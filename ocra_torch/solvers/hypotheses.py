@@ -107,10 +107,7 @@ class HypothesisSearch:
         self._lo, self._hi = self._model.lower_np, self._model.upper_np
         self._v = self._model.velocity_np
         self._periodic = periodic_mask(self._model)
-        bounded = self._model.bounded.numpy()
-        self._lo_r = np.where(bounded, self._lo, -math.pi)
-        self._hi_r = np.where(bounded, self._hi, math.pi)
-        self._rng = np.random.default_rng(cfg.seed)
+        self._gen = torch.Generator().manual_seed(cfg.seed)
         self.reset()
 
     def reset(self) -> None:
@@ -133,16 +130,18 @@ class HypothesisSearch:
         self._better_s = 0.0
 
     def _random(self, k: int) -> np.ndarray:
-        """``(k, dof)`` uniform within the limits (continuous joints in [-pi, pi])."""
-        u = self._rng.random((k, self._model.dof))
-        return self._lo_r + u * (self._hi_r - self._lo_r)
+        """``(k, dof)`` uniform within the limits (``RobotModel.random_q``)."""
+        return self._model.random_q(k, self._gen).numpy()
 
-    def _distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """Max joint distance between rows of ``a`` ``(k, dof)`` and ``b`` ``(dof,)``, full-turn
+    def _step(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """``|a - b|`` per joint, rows of ``a`` ``(k, dof)`` against ``b`` ``(dof,)``; full-turn
         joints compared modulo 2 pi."""
         d = a - b
-        d = np.where(self._periodic, wrap_angle(d), d)
-        return np.abs(d).max(-1)
+        return np.abs(np.where(self._periodic, wrap_angle(d), d))
+
+    def _distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Max joint distance between rows of ``a`` ``(k, dof)`` and ``b`` ``(dof,)``."""
+        return self._step(a, b).max(-1)
 
     def _solve(self, target: HumanFrames, tgt: np.ndarray) -> None:
         """Warm-solve every hypothesis against ``target`` (packed: ``tgt`` (13,)), in place."""
@@ -185,9 +184,7 @@ class HypothesisSearch:
         self._better_s = self._better_s + max(dt_s, 0.0) if better else 0.0
         switch = self._better_run >= self.cfg.hold_frames
         if switch and self.cfg.hold_per_travel > 0:
-            d = q_best - q_warm_rad
-            d = np.where(self._periodic, wrap_angle(d), d)
-            travel_s = float(np.max(np.abs(d) / self._v))
+            travel_s = float(np.max(self._step(q_best, q_warm_rad) / self._v))
             switch = self._better_s >= self.cfg.hold_per_travel * travel_s
         if switch:  # the warm solution becomes a hypothesis in its place
             self._q[b], self._f[b] = q_warm_rad, f_warm

@@ -116,7 +116,7 @@ class TargetFilter:
     """One Euro filter and deadband over one stream of packed targets (13 floats per frame).
 
     ``arm_m``: the robot's arm length in metres (upper arm + forearm,
-    ``ArmProportions.upper_arm_m + forearm_m``), the unit of the position settings.
+    ``ArmProportions.arm_m``), the unit of the position settings.
 
     ``f(packed, t_s)`` returns the filtered frame as a new array (the input is not touched).
     The first frame, and the first after a gap longer than ``cfg.reset_after_s`` or after the

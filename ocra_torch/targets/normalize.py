@@ -78,7 +78,7 @@ def normalize_to_robot(frames: HumanFrames, arm: ArmProportions, cfg: NormalizeC
         upper, rest = arm.upper_arm_m * _unit(e - s), arm.forearm_m * _unit(h - e)
     elif cfg.mode == "uniform":
         human_len = (e - s).norm(dim=-1, keepdim=True) + (h - e).norm(dim=-1, keepdim=True)
-        scale = ws.scale * (arm.upper_arm_m + arm.forearm_m) / torch.where(human_len > 0, human_len, torch.ones_like(human_len))
+        scale = ws.scale * arm.arm_m / torch.where(human_len > 0, human_len, torch.ones_like(human_len))
         upper, rest = scale * (e - s), scale * (h - s)
     else:
         upper, rest = ws.scale * (e - s), ws.scale * (h - s)
