@@ -6,7 +6,8 @@ normalised onto the robot as ``ocra retarget`` does it but without the input fil
 through a ``Retargeter`` (no input filter either: every run solves the targets the per-frame
 best solved) at the clip's clock (default rate limit) with the search off, at its defaults
 and with ``hold_per_travel=0`` (a move as soon as a branch is better by the margin). Per robot: the share of frames whose solution is worse than the
-per-frame best (64-start L-BFGS with restarts, and every run's own solution) by more than 1e-4,
+per-frame best (``bench.motion.run_best``: 64-start L-BFGS with restarts, and every run's own
+solution) by more than 1e-4,
 the branch moves, the commanded EE error and the frame time.
 """
 
@@ -24,33 +25,26 @@ GAP = 1e-4
 
 def run_robot(name: str, motion_dir: Path | None) -> list[dict]:
     from ocra_torch import native
-    from ocra_torch.bench.local_minima import multistart_chunked
-    from ocra_torch.offline.inputs import load_clip
+    from ocra_torch.app.demo import motion_to_frames
+    from ocra_torch.bench.motion import MotionBenchConfig, read_clips, run_best
     from ocra_torch.offline.retarget import RetargetConfig, prepare_targets
     from ocra_torch.retargeter import Retargeter, RetargeterConfig
     from ocra_torch.robots import load_robot
     from ocra_torch.solvers.hypotheses import HypothesisConfig
-    from ocra_torch.solvers.lbfgs import LbfgsConfig
+    from ocra_torch.targets.motion import demo_arm_motion
 
     model, cfg = load_robot(name)
     obj = native.objective_for(model, cfg.loss)
-    from ocra_torch.app.demo import motion_to_frames
-    from ocra_torch.targets.motion import demo_arm_motion
-
-    sources = []
     if motion_dir is None:
         demo = demo_arm_motion(fps=30.0, duration_s=8.0)
-        sources.append((demo.t_s, motion_to_frames(demo)))
+        sources = [(demo.t_s, motion_to_frames(demo))]
     else:
-        sources += [(c.t_s, c.frames) for c in map(load_clip, sorted(motion_dir.glob("*.bvh")))]
+        sources = [(t_s, frames) for _, t_s, frames in read_clips(motion_dir)]
     clips = []
     for t_s, frames in sources:
         targets, valid = prepare_targets(model, frames, RetargetConfig(filter=None), t_s)
-        best = np.full(len(targets), np.inf)
-        idx = np.flatnonzero(valid)
-        _, best[idx] = multistart_chunked(model, targets[torch.as_tensor(idx)], LbfgsConfig(num_starts=64, max_iter=300, restart_every=15),
-                                          cfg.loss, 64)  # fmt: skip
-        clips.append((t_s, targets, valid, best))
+        _, best = run_best(model, targets, valid, cfg.loss, MotionBenchConfig())  # 64 starts per frame
+        clips.append((t_s, targets, valid, np.where(np.isfinite(best), best, np.inf)))
     runs = {}
     for label, setting in SETTINGS.items():
         hyp = None if setting is None else HypothesisConfig(**setting)

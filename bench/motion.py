@@ -29,7 +29,7 @@ Metrics per clip, robot and method (``frame_metrics``; medians over the clip's f
 - orientation error: the angle between the robot's tool frame (``tool_axes``, already in
   ``RobotModel.fk``) and the target hand frame, deg (median; ``bench.quality.errors``);
 - tool-axis error: the angle between the tool's approach axis (its x) and the hand's x, deg
-  (median; as ``bench/tool_axes.py`` measures it);
+  (median; ``bench/tool_axes.py`` measures it with this function);
 - at limit: the share of frames with some joint within ``AT_LIMIT_TOL_RAD`` of a finite limit;
 - jerk RMS: the root mean square over joints and frames of the third derivative of the joint
   trajectory at the clip's clock (third divided differences: exact for a cubic on any grid;

@@ -20,7 +20,7 @@ import torch
 def measure(name: str, axes: tuple[str, str], step: int = 5, starts: int = 32, max_frames: int | None = None) -> dict:
     from ocra_torch.bench.quality import errors
     from ocra_torch.bench.workloads import clip_targets
-    from ocra_torch.model.rotations import quat_wxyz_to_matrix, quat_xyzw_to_wxyz
+    from ocra_torch.bench.motion import arm_geometry
     from ocra_torch.robots import load_config
     from ocra_torch.solvers.lbfgs import LbfgsConfig, lbfgs_multistart
 
@@ -34,11 +34,7 @@ def measure(name: str, axes: tuple[str, str], step: int = 5, starts: int = 32, m
         res = lbfgs_multistart(model, tg, cfg.loss, LbfgsConfig(num_starts=starts, max_iter=300, restart_every=15))
         q = res.q_rad.detach().numpy()
         e = errors(model, q, tg)
-        with torch.no_grad():
-            x_tool = model.fk(torch.as_tensor(q)).R_root_ee[..., :, 0]
-        x_hand = quat_wxyz_to_matrix(quat_xyzw_to_wxyz(tg.quat_hand_xyzw))[..., :, 0]
-        cos = (x_tool * x_hand).sum(-1).clamp(-1.0, 1.0)
-        approach.append(np.degrees(torch.acos(cos).numpy()))
+        approach.append(arm_geometry(model, q, tg)["approach_deg"])
         ori.append(e["orientation_deg"])
         ee.append(e["ee_m"])
     if not ee:
