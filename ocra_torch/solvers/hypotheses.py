@@ -39,7 +39,7 @@ class HypothesisConfig:
 
     # Measured on the shared clips (1,224 frames, live at 30 Hz; python bench/hypotheses.py,
     # docs/solvers.md): frames whose solution is worse than the per-frame best by > 1e-4,
-    # rx200 / panda: 27.6 / 45.4 % without the search, 0.8 / 3.0 % with these and
+    # rx200 / panda: 27.6 / 45.4 % without the search, 0.3 / 2.9 % with these and
     # hold_per_travel 0 (before the panda's workspace map: 8 hypotheses 1.9 / 4.3 %, 12 with
     # 20 iterations 1.3 / 4.0 %, against 0.8 / 3.1 % with 12 and 30).
     num_hypotheses: int = 12  # other branches tracked beside the warm solution
@@ -51,9 +51,9 @@ class HypothesisConfig:
     # ... and for this multiple of the time the move takes at the URDF joint velocities (a far
     # branch must stay better for longer than the trip there takes: the command is off the
     # target on the way); 0: hold_frames alone
-    # Without it (0) the stream moved 40 / 98 times on the clips and the commanded hand ended
-    # farther from the target (median 74 -> 110 / 82 -> 253 mm); on the built-in demo it
-    # oscillated between branches (rx200 EE median 34 -> 603 mm).
+    # Without it (0) the stream moved 42 / 96 times on the clips and the commanded hand ended
+    # farther from the target (median 74 -> 111 / 82 -> 291 mm); on the built-in demo it
+    # oscillated between branches (rx200 EE median 34 -> 588 mm).
     hold_per_travel: float = 1.0
     # a re-seeded slot converges over this many frames before it may be re-seeded for being the worst
     explore_frames: int = 8
