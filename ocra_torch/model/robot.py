@@ -75,6 +75,55 @@ class WorkspaceMap:
         return ", ".join(parts)
 
 
+# Defaults of MotionLimits for a joint whose robot YAML gives no value (a bare --urdf arm): full
+# URDF speed reached in 0.25 s, full acceleration in 0.1 s (docs/robots.md, "Motion limits").
+ACCELERATION_PER_VELOCITY = 4.0  # 1/s
+JERK_PER_ACCELERATION = 10.0  # 1/s
+
+
+@dataclass(frozen=True)
+class MotionLimits:
+    """Per-joint acceleration (rad/s^2 or m/s^2) and jerk (rad/s^3 or m/s^3) limits of the commanded
+    motion, beside the URDF's velocity limits (robot YAML ``motion_limits:``, docs/robots.md).
+
+    Each is ``None`` (the default rule: ``ACCELERATION_PER_VELOCITY`` x the joint's URDF velocity,
+    ``JERK_PER_ACCELERATION`` x its acceleration), one number for every joint, a list in joint order,
+    or a mapping joint name -> number (joints not named take the default rule).
+    """
+
+    acceleration: float | Sequence[float] | Mapping[str, float] | None = None
+    jerk: float | Sequence[float] | Mapping[str, float] | None = None
+
+    def resolve(self, joint_names: Sequence[str], velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(acceleration (dof,), jerk (dof,))`` for joints ``joint_names`` with URDF velocities ``velocity``."""
+        a = _per_joint(self.acceleration, joint_names, ACCELERATION_PER_VELOCITY * np.asarray(velocity, float), "acceleration")
+        j = _per_joint(self.jerk, joint_names, JERK_PER_ACCELERATION * a, "jerk")
+        return a, j
+
+
+def _per_joint(value, joint_names: Sequence[str], default: np.ndarray, what: str) -> np.ndarray:
+    n = len(joint_names)
+    if value is None:
+        out = default.copy()
+    elif isinstance(value, Mapping):
+        unknown = sorted(set(value) - set(joint_names))
+        if unknown:
+            raise ValueError(f"motion_limits {what}: {unknown} are not optimised joints; joints: {list(joint_names)}")
+        out = np.array([float(value[jn]) if jn in value else default[i] for i, jn in enumerate(joint_names)])
+    elif _is_finite_number(value):
+        out = np.full(n, float(value))
+    else:
+        out = np.asarray(value, dtype=float).reshape(-1)
+        if out.shape != (n,):
+            raise ValueError(
+                f"motion_limits {what}: {len(out)} values for {n} joints {list(joint_names)}; give one number, "
+                "one per joint in this order, or a mapping joint name -> value"
+            )
+    if not np.all(np.isfinite(out) & (out > 0)):
+        raise ValueError(f"motion_limits {what} must be finite and > 0 for every joint, got {out.tolist()}")
+    return out
+
+
 @dataclass(frozen=True)
 class ArmProportions:
     """The robot arm's shoulder point (root frame, m) and segment lengths (m) at its home pose,
@@ -121,6 +170,7 @@ class RobotModel:
         fixed_joints: Mapping[str, float] | None = None,
         tool_axes: tuple[str, str] = ("+x", "+y"),
         workspace: WorkspaceMap | None = None,
+        motion_limits: MotionLimits | None = None,
         name: str | None = None,
         dtype: torch.dtype = torch.float64,
         device: str | torch.device = "cpu",
@@ -160,6 +210,9 @@ class RobotModel:
         upper = np.array([j.upper for j in opt])
         self.lower_np, self.upper_np = lower, upper
         self.velocity_np = np.array([j.velocity for j in opt])
+        # acceleration and jerk limits of the commanded motion (robot YAML motion_limits:)
+        self.motion_limits = motion_limits if motion_limits is not None else MotionLimits()
+        self.acceleration_np, self.jerk_np = self.motion_limits.resolve(self.joint_names, self.velocity_np)
         self.fixed_joints = fixed_joints
 
         # Map q_opt -> the values of every actuated path joint (pk's variables): A q + b.

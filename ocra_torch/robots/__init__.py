@@ -3,7 +3,9 @@
 A robot config (one small YAML per robot, next to this file for the built-ins) names the
 URDF, the end-effector link, the human-landmark links, the chain points, the default
 loss weights and the default workspace map (where the human arm lands about the robot's
-shoulder: ``workspace: {rpy_deg: [r, p, y], offset_m: [x, y, z], scale: s}``, docs/robots.md).
+shoulder: ``workspace: {rpy_deg: [r, p, y], offset_m: [x, y, z], scale: s}``, docs/robots.md) and
+the acceleration and jerk limits of the commanded motion (``motion_limits: {acceleration: ...,
+jerk: ...}``: one number, one per joint, or joint name -> number).
 ``urdf`` is a path relative to the YAML file, an absolute path, or
 ``example-robot-data://<path under its robots/ folder>`` for robots that the
 example-robot-data package installs.
@@ -20,7 +22,7 @@ import torch
 
 from ..config import from_dict, load_yaml
 from ..loss.terms import LossConfig
-from ..model.robot import RobotModel, WorkspaceMap
+from ..model.robot import MotionLimits, RobotModel, WorkspaceMap
 
 BUILTIN_DIR = Path(__file__).resolve().parent
 ERD_SCHEME = "example-robot-data://"
@@ -48,6 +50,9 @@ class RobotConfig:
     # the human arm's default placement about the robot's shoulder (rotation, offset, scale);
     # WorkspaceMap() is the identity (the reference's normalisation)
     workspace: WorkspaceMap = WorkspaceMap()
+    # acceleration and jerk limits of the commanded motion (model.robot.MotionLimits; the URDF
+    # gives the velocity limits); MotionLimits() is the default rule of docs/robots.md
+    motion_limits: MotionLimits = MotionLimits()
     base_dir: str = ""  # where a relative ``urdf`` is resolved; set by the loader
 
     def urdf_path(self) -> Path:
@@ -83,6 +88,7 @@ class RobotConfig:
             fixed_joints=self.fixed_joints,
             tool_axes=self.tool_axes,
             workspace=self.workspace,
+            motion_limits=self.motion_limits,
             name=self.name or None,
             dtype=dtype,
             device=device,

@@ -16,3 +16,6 @@ loss: {alpha: 0.67, beta: 0.33, gamma: 1.34}
 # the human arm about the robot shoulder (docs/robots.md, workspace mapping): pitched up 75 deg, so a
 # hanging arm reaches forward 15 deg below horizontal, above the table, instead of straight down
 workspace: {rpy_deg: [0, -75, 0], offset_m: [0, 0, 0], scale: 1}
+# acceleration (rad/s^2) and jerk (rad/s^3) limits of the commanded motion: MoveIt's panda_moveit_config
+# values for its Ruckig smoothing (a quarter of Franka's hardware acceleration limits)
+motion_limits: {acceleration: [3.75, 1.875, 2.5, 3.125, 3.75, 5.0, 5.0], jerk: 300.0}

@@ -17,3 +17,5 @@ loss: {alpha: 0.67, beta: 0.33, gamma: 1.34}
 # 75 deg (--workspace-rpy 0,-75,0) a hanging arm reaches over the table and the shoulder leaves its limit,
 # but with five joints the EE error doubles on the demo motion and live on the clips
 workspace: {rpy_deg: [0, 0, 0], offset_m: [0, 0, 0], scale: 1}
+# acceleration (rad/s^2) and jerk (rad/s^3) limits of the commanded motion (hobby servos; ours, no vendor value)
+motion_limits: {acceleration: 5.0, jerk: 50.0}

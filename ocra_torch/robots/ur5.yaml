@@ -14,3 +14,6 @@ loss: {alpha: 0.67, beta: 0.33, gamma: 1.34}
 # the human arm about the robot shoulder (docs/robots.md, workspace mapping): the identity; a pitch
 # lowers no limit share here (the UR5's joints have +-2 pi) and worsens the p90 loss on the clips
 workspace: {rpy_deg: [0, 0, 0], offset_m: [0, 0, 0], scale: 1}
+# acceleration (rad/s^2) and jerk (rad/s^3) limits of the commanded motion: the acceleration of the
+# UR MoveIt configurations (chosen conservatively there; the arm itself is torque-limited), jerk ours
+motion_limits: {acceleration: 5.0, jerk: 50.0}
