@@ -25,7 +25,7 @@ def kernel_extension() -> Extension:
     arch = shlex.split(os.environ.get("OCRA_NATIVE_CFLAGS", "-march=native"))
     return Extension(
         "ocra_torch.native._kernel",
-        sources=[f"{CSRC}/{name}.c" for name in ("robot", "eval", "lbfgs", "pool", "peak")],
+        sources=[f"{CSRC}/{name}.c" for name in ("robot", "eval", "lbfgs", "viterbi", "pool", "peak")],
         depends=[f"{CSRC}/{name}.h" for name in ("ocra", "eval_lanes", "vecmath")],
         extra_compile_args=[
             "-O3", *arch, "-std=c99", "-pthread", "-fno-math-errno", "-fopenmp-simd",

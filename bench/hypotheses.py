@@ -4,7 +4,7 @@
 Each clip (``--demo``: the built-in demo motion, 8 s at 30 Hz, as ``ocra demo`` makes it),
 normalised onto the robot as ``ocra retarget`` does it but without the input filter, runs
 through a ``Retargeter`` (no input filter either: every run solves the targets the per-frame
-best solved) at the clip's clock (default rate limit) with the search off, at its defaults
+best solved) at the clip's clock (the default jerk-limited command) with the search off, at its defaults
 and with ``hold_per_travel=0`` (a move as soon as a branch is better by the margin). Per robot: the share of frames whose solution is worse than the
 per-frame best (``bench.motion.run_best``: 64-start L-BFGS with restarts, and every run's own
 solution) by more than 1e-4,

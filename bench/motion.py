@@ -78,7 +78,8 @@ from ..model.robot import RobotModel
 from ..model.rotations import quat_wxyz_to_matrix, quat_xyzw_to_wxyz
 from ..offline.inputs import load_clip
 from ..offline.retarget import RetargetConfig, prepare_targets, retarget_targets
-from ..offline.sequence import joint_steps, unwrap_path, velocity_violations
+from ..command.metrics import divided_differences, joint_steps, velocity_violations
+from ..offline.sequence import unwrap_path
 from ..retargeter import RetargetResult, Retargeter, RetargeterConfig
 from ..robots import load_robot
 from ..solvers.lbfgs import LbfgsConfig
@@ -130,20 +131,11 @@ class MotionBenchConfig:
 
 # ------------------------------------------------------------------------------ pure metrics
 def jerk_sq(q_rad: np.ndarray, t_s: np.ndarray, continuous: np.ndarray) -> tuple[float, int]:
-    """``(sum of squared jerks, count)`` over joints and frames: jerk = 6 x the third divided
-    difference of each joint over every 4 consecutive finite frames (exact for a cubic on any
-    time grid), rad/s^3; continuous joints unwrapped first. ``sqrt(sum / count)`` is the RMS."""
-    ok = np.isfinite(q_rad).all(axis=1)
-    q, t = np.asarray(q_rad, dtype=np.float64)[ok], np.asarray(t_s, dtype=np.float64)[ok]
-    if len(q) < 4:
-        return 0.0, 0
-    if continuous.any():
-        q = q.copy()
-        q[:, continuous] = np.unwrap(q[:, continuous], axis=0)
-    d = q  # Newton's divided differences, order 1, 2, 3
-    for order in (1, 2, 3):
-        d = (d[1:] - d[:-1]) / (t[order:] - t[:-order])[:, None]
-    jerk = 6.0 * d
+    """``(sum of squared jerks, count)`` over joints and frames: the jerk estimate of
+    ``command.metrics.divided_differences`` (6 x the third divided difference of every 4
+    consecutive finite frames, exact for a cubic on any time grid; continuous joints unwrapped),
+    rad/s^3. ``sqrt(sum / count)`` is the RMS (``command.metrics.jerk_rms`` of one trajectory)."""
+    jerk = divided_differences(q_rad, t_s, 3, continuous)
     return float((jerk**2).sum()), int(jerk.size)
 
 

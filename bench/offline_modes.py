@@ -19,6 +19,7 @@ from ..app.demo import motion_to_frames
 from ..targets.human import HumanFrames
 from ..targets.motion import demo_arm_motion
 from ..offline.inputs import load_clip
+from ..command.metrics import jerk_rms
 from ..offline.retarget import RetargetConfig, prepare_targets, retarget_clip
 from ..parity.inputs import reference_args
 from ..robots import load_robot
@@ -70,6 +71,7 @@ def bench_modes(
         "multistart": replace(cfg, mode="multistart"),
         "sequence": replace(cfg, mode="sequence"),
         "sequence (retime)": replace(cfg, mode="sequence", sequence=replace(cfg.sequence, timing="retime")),
+        "sequence (retime, jerk)": replace(cfg, mode="sequence", sequence=replace(cfg.sequence, timing="retime", retime_jerk=True)),
     }
     if torch.device(device).type == "cpu":  # the sweeps run on the native CPU kernels
         modes["multistart (sweeps 4)"] = replace(cfg, mode="multistart", sweeps=4)
@@ -78,18 +80,30 @@ def bench_modes(
         row: dict = {}
         # warm-up (allocations, first FK): not timed
         retarget_clip(model, clips[0][1][:8], clips[0][2][:8], rcfg.loss, replace(modes["multistart"], chunk_frames=8))
+        cont = ~model.bounded.cpu().numpy()
         for mode, mcfg in modes.items():
-            frames, wall, loss, viol = 0, 0.0, [], 0
+            frames, wall, loss, ee, viol, acc, jerk, stretch, lag = 0, 0.0, [], [], 0, 0, [], [], []
             for _, t_s, fr in clips:
                 r = retarget_clip(model, t_s, fr, rcfg.loss, mcfg)
+                tr = r.trajectory
                 frames += len(t_s)
                 wall += r.solve_time_s
-                loss.append(r.trajectory.loss[r.trajectory.valid])
+                loss.append(tr.loss[tr.valid])
+                ee.append(tr.ee_error_m[tr.valid])
                 viol += r.velocity_violations
+                acc += r.acceleration_violations
+                jerk.append(jerk_rms(tr.q_rad, tr.t_s, cont))
+                stretch.append(r.extra.get("time_stretch", 1.0))
+                lag.append(r.extra.get("lag_s", 0.0))
             row[mode] = {
                 "frames_per_s": frames / wall,
                 "loss_mean": float(np.concatenate(loss).mean()),
+                "ee_mm_median": float(np.median(np.concatenate(ee)) * 1e3),
                 "velocity_violations": int(viol),
+                "acceleration_violations": int(acc),
+                "jerk_rms_mean": float(np.nanmean(jerk)),  # rad/s^3, the mean over clips of each clip's RMS
+                "time_stretch": [float(x) for x in stretch],
+                "lag_s": [float(x) for x in lag],
             }
         if reference:
             tot_frames, tot_wall = 0, 0.0
@@ -106,10 +120,17 @@ def bench_modes(
 
 def format_modes(robot: str, row: dict) -> str:
     ref = row.get("reference per-frame SLSQP", {}).get("frames_per_s")
-    lines = [f"offline retargeting, {robot}:", f"  {'mode':28s} {'frames/s':>9s} {'x ref':>7s} {'loss mean':>10s} {'v.viol':>6s}"]
+    lines = [
+        f"offline retargeting, {robot}:",
+        f"  {'mode':28s} {'frames/s':>9s} {'x ref':>7s} {'loss mean':>10s} {'EE mm':>7s} {'v.viol':>6s} {'a.viol':>6s} "
+        f"{'jerk RMS':>9s}  time stretch / lag s per clip",
+    ]
     for mode, r in row.items():
         x = f"{r['frames_per_s'] / ref:7.2f}" if ref else "      -"
-        loss = f"{r['loss_mean']:10.4g}" if "loss_mean" in r else f"{'(ref. loss)':>10s}"
-        viol = f"{r['velocity_violations']:6d}" if "velocity_violations" in r else f"{'-':>6s}"
-        lines.append(f"  {mode:28s} {r['frames_per_s']:9.1f} {x} {loss} {viol}")
+        if "loss_mean" not in r:
+            lines.append(f"  {mode:28s} {r['frames_per_s']:9.1f} {x} {'(ref. loss)':>10s}")
+            continue
+        per_clip = ", ".join(f"{s:.2f}/{g:.2f}" for s, g in zip(r["time_stretch"], r["lag_s"]))
+        lines.append(f"  {mode:28s} {r['frames_per_s']:9.1f} {x} {r['loss_mean']:10.4g} {r['ee_mm_median']:7.1f} "
+                     f"{r['velocity_violations']:6d} {r['acceleration_violations']:6d} {r['jerk_rms_mean']:9.0f}  {per_clip}")  # fmt: skip
     return "\n".join(lines)

@@ -43,7 +43,7 @@ from ..targets.normalize import normalize_to_robot
 from ..loss.objective import ocra_loss
 from ..offline.bvh import arm_frames, read_bvh
 from ..offline.retarget import RetargetConfig, retarget_targets
-from ..offline.sequence import velocity_violations
+from ..command.metrics import velocity_violations
 from ..retargeter import predict_start
 from ..model.robot import RobotModel
 from ..robots import load_robot

@@ -28,13 +28,18 @@
     max_future_stamp_s: 0.05  # skeletons stamped more than this ahead of the node's clock are rejected (clock skew allowed)
     loss_kind: exact  # exact | reference (SPEC section 4 as written)
     warm_solver: lbfgs  # lbfgs (warm L-BFGS, exact) | slsqp (the reference's)
-    max_speed_scale: 1.0  # per-step joint speed limit as a multiple of the URDF velocity (<= 0: off)
+    jerk_limited: true  # jerk-limited commands (Ruckig): each joint within its velocity, acceleration and jerk limits; false: the solution as it is
+    velocity_scale: 1.0  # command velocity limit as a multiple of the URDF velocity
+    acceleration_scale: 1.0  # command acceleration limit as a multiple of the robot YAML's (motion_limits)
+    jerk_scale: 1.0  # command jerk limit as a multiple of the robot YAML's (motion_limits)
+    target_velocity: zero  # zero (arrive at each solution at rest: closest on fast motion) | estimate (closest on slow motion); docs/solvers.md
+    brake_sample_s: 0.02  # watchdog: the stop trajectory sent is sampled this often (s)
     reach_margin: 1.05  # targets farther than margin x robot reach are not solved
     input_filter: true  # One Euro filter + deadband on the targets: a still arm gives a still robot (docs/tracking.md)
     hypotheses: 0  # other IK branches tracked beside the warm solve (0: off; docs/solvers.md)
     torch_threads: 1  # torch CPU threads (1: fastest for one-frame solves; 0 = torch's default)
     # ocra_sim_node
-    trajectory_topic: /arm_controller/joint_trajectory  # trajectory_msgs/JointTrajectory, one point
+    trajectory_topic: /arm_controller/joint_trajectory  # trajectory_msgs/JointTrajectory: one point per command; the watchdog's stop as several
     time_from_start_s: 0.15  # time_from_start of the trajectory point
     group_command_topic: ""  # also publish std_msgs/Float64MultiArray here (a joint-group controller); '' = off
     # ocra_node

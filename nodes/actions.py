@@ -44,8 +44,9 @@ class ActionSpec:
     result_error: Callable[[Any], str] = lambda result: ""  # '' = success
 
 
-def fill_follow_joint_trajectory_goal(goal, names: Sequence[str], q_rad: np.ndarray, duration_s: float, tolerance_s: float):
-    """One-point FollowJointTrajectory goal: reach ``q_rad`` after ``duration_s``."""
+def fill_follow_joint_trajectory_goal(goal, names: Sequence[str], q_rad: np.ndarray, duration_s, tolerance_s: float):
+    """FollowJointTrajectory goal: reach ``q_rad`` ``(dof,)`` after ``duration_s``, or pass the
+    points ``q_rad`` ``(N, dof)`` at ``duration_s`` ``(N,)`` (the watchdog's stop)."""
     goal.trajectory = trajectory(names, q_rad, duration_s)
     goal.goal_time_tolerance = s_to_duration(tolerance_s)
     return goal

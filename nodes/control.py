@@ -11,6 +11,7 @@ from typing import Callable
 
 import numpy as np
 
+from ocra_torch.command.jerk import JerkLimitConfig
 from ocra_torch.retargeter import RetargeterConfig
 from ocra_torch.solvers.hypotheses import HypothesisConfig
 from ocra_torch.targets.filter import FilterConfig
@@ -25,6 +26,7 @@ class LatestSlot:
     def __init__(self) -> None:
         self._cv = threading.Condition()
         self._item = None
+        self._woken = False
         self.dropped = 0  # items overwritten before the solver took them
 
     def put(self, item) -> None:
@@ -35,12 +37,18 @@ class LatestSlot:
             self._cv.notify()
 
     def take(self, timeout_s: float):
-        """The newest item (and empty the slot), or None after ``timeout_s``."""
+        """The newest item (and empty the slot), or None after ``timeout_s`` or a :meth:`wake`."""
         with self._cv:
-            if self._item is None:
-                self._cv.wait(timeout_s)
-            item, self._item = self._item, None
+            if self._item is None and not self._woken:
+                self._cv.wait_for(lambda: self._item is not None or self._woken, timeout_s)
+            item, self._item, self._woken = self._item, None, False
             return item
+
+    def wake(self) -> None:
+        """Make the waiting (or the next) :meth:`take` return now, with whatever the slot holds."""
+        with self._cv:
+            self._woken = True
+            self._cv.notify()
 
     def clear(self) -> None:
         with self._cv:
@@ -160,12 +168,21 @@ def retargeter_config(s: ControlSettings) -> RetargeterConfig:
     """The stream solver's settings from the node parameters.
 
     The Retargeter's own lost-stream test is off (``stale_after_s`` infinite): the node's
-    watchdog decides, and after it fired the node starts a fresh Retargeter seeded with where
-    the robot is (``CommandClock`` keeps slow solves from looking like a lost stream).
+    watchdog decides, sends the stop from the last command (``Retargeter.brake``), and after it
+    fired the node starts a fresh Retargeter seeded with where the robot is, at rest
+    (``CommandClock`` keeps slow solves from looking like a lost stream).
     """
-    speed = s.max_speed_scale if s.max_speed_scale > 0 else None
+    command = None
+    if s.jerk_limited:
+        try:
+            command = JerkLimitConfig(velocity_scale=s.velocity_scale, acceleration_scale=s.acceleration_scale,
+                                      jerk_scale=s.jerk_scale, target_velocity=s.target_velocity)  # fmt: skip
+        except ValueError as exc:
+            raise ValueError(f"parameters velocity_scale / acceleration_scale / jerk_scale / target_velocity: {exc}") from None
+    if not (math.isfinite(s.brake_sample_s) and s.brake_sample_s > 0):
+        raise ValueError(f"parameter brake_sample_s must be a finite number > 0 s, got {s.brake_sample_s}")
     hyp = replace(HypothesisConfig(), num_hypotheses=s.hypotheses) if s.hypotheses > 0 else None
-    return RetargeterConfig(warm_solver=s.warm_solver, stale_after_s=math.inf, max_speed_scale=speed, reach_margin=s.reach_margin,
+    return RetargeterConfig(warm_solver=s.warm_solver, stale_after_s=math.inf, command=command, reach_margin=s.reach_margin,
                             hypotheses=hyp, filter=FilterConfig() if s.input_filter else None)  # fmt: skip
 
 
@@ -186,7 +203,7 @@ def workspace_param(text: str):
     return WorkspaceMap(rpy_deg=rpy)
 
 class CommandClock:
-    """The time given to the Retargeter's per-step velocity limit.
+    """The time given to the Retargeter's command generator (how far its jerk-limited state moves).
 
     It advances by the real time between solves, but by at most ``max_step_s``: a command
     that the controller executes within ``max_step_s`` (the sim trajectory's time_from_start)

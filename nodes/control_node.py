@@ -3,15 +3,19 @@
 Executor thread: the subscriptions (skeleton with depth 1, gripper, mocap state, joint
 states) and the watchdog timer; they only validate and store. Solver thread: takes the
 newest valid skeleton, solves with the library's ``Retargeter`` (reach filter, joint
-limits, per-step velocity limit, ``ok=False`` on bad input) and hands the command to the
-subclass's ``send_command``. Safety:
+limits, the jerk-limited command generator, ``ok=False`` on bad input) and hands the command
+to the subclass's ``send_command``. Safety:
 - no command from an invalid message (wrong frame_id, fewer than 3 poses, NaN, a
   degenerate arm): it is dropped with a warning and does not feed the watchdog;
 - no command from a stale or future skeleton: one stamped more than ``max_skeleton_age_s``
   ago, or more than ``max_future_stamp_s`` ahead of the node's clock, is rejected (counted
   in the solve info, does not feed the watchdog);
-- watchdog: no valid skeleton for ``watchdog_s`` -> nothing is sent (the robot holds its
-  last command) until a valid one arrives; both changes are logged. The bound includes a
+- watchdog: no valid skeleton for ``watchdog_s`` -> the stop from the last command is sent
+  once (``Retargeter.brake``: each joint to rest within its velocity, acceleration and jerk
+  limits, sampled every ``brake_sample_s``; the subclass's ``send_brake``), built from the last
+  command alone, then nothing more is sent until a valid skeleton arrives; the next stream
+  starts afresh, at rest at the measured joints (else where the stop ended). Both changes are
+  logged. The bound includes a
   solve in flight: right before a command leaves, the solver thread checks the clock (not
   the watchdog's thread) and drops it when its skeleton arrived more than ``watchdog_s`` ago
   or is stamped more than ``max_skeleton_age_s`` ago; the watchdog's own thread wakes at the
@@ -78,10 +82,11 @@ class ControlNode(Node):
         self.mocap_state = ""
         self.gripper_open: bool | None = None
         self.counts = {"received": 0, "bad": 0, "solved": 0, "failed": 0, "sent": 0, "errors": 0,
-                       "rejected_stale": 0, "rejected_future": 0, "dropped_late": 0, "switches": 0}
+                       "rejected_stale": 0, "rejected_future": 0, "dropped_late": 0, "switches": 0, "brakes": 0}
         self.q_last_cmd: np.ndarray | None = None
         self._retargeter: Retargeter | None = None
         self._restart = False  # set by the watchdog's resume: the solver thread starts a fresh stream
+        self._brake = threading.Event()  # set by the watchdog: the solver thread sends the stop
         self.clock = CommandClock(self.max_step_s())
         self._ever_fed = False
         log = self.get_logger()
@@ -149,8 +154,11 @@ class ControlNode(Node):
         self.slot.clear()
         self.get_logger().warn(
             f"watchdog: no valid skeleton on {self.settings.skeleton_topic} for {self.settings.watchdog_s} s; "
-            f"holding (no commands sent) until it comes back (noticed {1e3 * late_s:.1f} ms after the deadline)"
+            f"stopping the arm and holding (no commands sent) until it comes back (noticed {1e3 * late_s:.1f} ms "
+            "after the deadline)"
         )
+        self._brake.set()  # the solver thread, which owns the Retargeter, sends the stop
+        self.slot.wake()
         self.on_stale()
 
     def _on_gripper(self, msg: Bool) -> None:
@@ -173,6 +181,15 @@ class ControlNode(Node):
     # ------------------------------------------------------------------ solver thread
     def _worker_loop(self) -> None:
         while self._running:
+            if self._brake.is_set():
+                self._brake.clear()
+                try:
+                    self._send_brake()
+                except Exception as exc:
+                    if not self.context.ok():
+                        return
+                    self.counts["errors"] += 1
+                    self.get_logger().error(f"the stop failed with {type(exc).__name__}: {exc}\n{traceback.format_exc()}")
             item = self.slot.take(0.1)
             if item is None:
                 continue
@@ -185,8 +202,8 @@ class ControlNode(Node):
                 self.get_logger().error(f"solve failed with {type(exc).__name__}: {exc}\n{traceback.format_exc()}")
 
     def retargeter(self) -> Retargeter | None:
-        """Built at the first solve and after the watchdog: multi-start first, seeded and
-        rate-limited from the measured joints when known, else from the last command."""
+        """Built at the first solve and after the watchdog: multi-start first, seeded with the
+        measured joints when known, else the last command, and its command starting at rest there."""
         if self._restart:
             self._restart, self._retargeter = False, None
         if self._retargeter is None:
@@ -215,16 +232,35 @@ class ControlNode(Node):
         self.counts["solved"] += 1
         self.counts["switches"] += int(result.switched)
         if not self.can_send():
+            rt.withdraw()  # not sent: the command generator goes back to what the robot was last given
             self.pub_info.publish(solve_info(result, stamp_s, False, self.now_s() - stamp_s, self.counts))
             return
         age_s = self.now_s() - stamp_s  # right before sending: a solve in flight counts
         sent = not self._too_old(age_s, t_recv) and self.send_command(result.q_rad, result)
+        if not sent:
+            rt.withdraw()
         self.pub_info.publish(solve_info(result, stamp_s, sent, age_s, self.counts))
         if sent:
             self.counts["sent"] += 1
             self.q_last_cmd = result.q_rad
             self.pub_commanded.publish(joint_state(self.joint_names, result.q_rad, s_to_stamp(stamp_s)))
             self.after_command()
+
+    def _send_brake(self) -> None:
+        """Solver thread, after the watchdog fired: the stop from the last command (built from it
+        alone), sent once; nothing when the command is at rest or none was sent."""
+        rt = self._retargeter
+        if rt is None or self.q_last_cmd is None or rt.command_at_rest:
+            self.get_logger().info("watchdog: the command is at rest: no stop to send")
+            return
+        t_s, q_rad = rt.brake(self.settings.brake_sample_s)
+        if len(t_s) < 2 or not self.can_send():
+            return
+        if self.send_brake(t_s[1:], q_rad[1:]):  # t = 0 is the last command itself
+            self.counts["brakes"] += 1
+            self.q_last_cmd = q_rad[-1]
+            self.pub_commanded.publish(joint_state(self.joint_names, q_rad[-1], s_to_stamp(self.now_s())))
+            self.get_logger().info(f"watchdog: sent the stop ({len(t_s) - 1} points, at rest after {t_s[-1]:.3f} s)")
 
     def _too_old(self, age_s: float, t_recv: float) -> bool:
         """True (and counted) when the stream went stale, or this skeleton aged past the limits, during the solve."""
@@ -252,6 +288,11 @@ class ControlNode(Node):
 
     def send_command(self, q_rad: np.ndarray, result: RetargetResult) -> bool:
         """Send one command; True when it went out. Runs on the solver thread."""
+        raise NotImplementedError
+
+    def send_brake(self, t_s: np.ndarray, q_rad: np.ndarray) -> bool:
+        """Send the stop: positions ``q_rad`` ``(N, dof)`` at ``t_s`` ``(N,)`` s from now, at rest at
+        the last; True when it went out. Runs on the solver thread."""
         raise NotImplementedError
 
     def after_command(self) -> None:

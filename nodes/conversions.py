@@ -115,11 +115,18 @@ def positions_by_name(msg: JointState, names: Sequence[str]) -> np.ndarray | Non
     return q if np.all(np.isfinite(q)) else None
 
 
-def trajectory(names: Sequence[str], q_rad: np.ndarray, time_from_start_s: float) -> JointTrajectory:
-    """A one-point trajectory; header stamp zero = start now."""
+def trajectory(names: Sequence[str], q_rad: np.ndarray, time_from_start_s) -> JointTrajectory:
+    """A trajectory, header stamp zero = start now: one point (``q_rad`` ``(dof,)``, one time) or
+    several (``q_rad`` ``(N, dof)`` at ``time_from_start_s`` ``(N,)``, increasing)."""
+    q = np.asarray(q_rad, dtype=np.float64)
+    times = np.atleast_1d(np.asarray(time_from_start_s, dtype=np.float64))
+    q = q[None] if q.ndim == 1 else q
+    if q.shape[0] != times.shape[0] or q.shape[1] != len(names):
+        raise ValueError(f"trajectory: {q.shape[0]} points of {q.shape[1]} joints at {times.shape[0]} times for joints {list(names)}")
     msg = JointTrajectory()
     msg.joint_names = list(names)
-    msg.points = [JointTrajectoryPoint(positions=[float(v) for v in q_rad], time_from_start=s_to_duration(time_from_start_s))]
+    msg.points = [JointTrajectoryPoint(positions=[float(v) for v in qk], time_from_start=s_to_duration(float(tk)))
+                  for qk, tk in zip(q, times)]  # fmt: skip
     return msg
 
 

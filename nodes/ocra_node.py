@@ -7,6 +7,12 @@ with ``q_now`` the measured joints, and ``goal_time_tolerance_s``. With
 The gripper gets a GripperCommand goal (position open/closed, ``gripper_max_effort``) only
 when the operator's command changes. The node waits for the action servers at start, and
 does not send while one is missing; rejected or failed goals are logged.
+
+Each command is the jerk-limited generator's state (``Retargeter``); a one-point goal ends at
+rest, so after a goal has succeeded (``wait_for_goal_result``) the generator is told the arm is
+at rest there (``Retargeter.settle``). When the watchdog fires while the command is moving
+(goals not awaited), the stop goes out as one FollowJointTrajectory goal with its points
+(every ``brake_sample_s``, at rest at the last).
 """
 
 from __future__ import annotations
@@ -75,7 +81,16 @@ class OcraNode(ControlNode):
         handle, duration = self._handle
         self._handle = None
         if self.settings.wait_for_goal_result:
-            self.arm.wait_result(handle, duration + self.settings.goal_time_tolerance_s + 2.0)
+            if self.arm.wait_result(handle, duration + self.settings.goal_time_tolerance_s + 2.0) and self._retargeter is not None:
+                self._retargeter.settle()  # the goal ended at rest at its point
+
+    def send_brake(self, t_s: np.ndarray, q_rad: np.ndarray) -> bool:
+        s = self.settings
+        handle = self.arm.send(self.arm.spec.build_goal(self.joint_names, q_rad, t_s, s.goal_time_tolerance_s))
+        if handle is None:
+            return False
+        self._q_last_goal = q_rad[-1]
+        return True
 
     def on_gripper_change(self, is_open: bool) -> None:
         s = self.settings

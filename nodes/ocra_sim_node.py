@@ -2,7 +2,10 @@
 
 Publishes one-point ``trajectory_msgs/JointTrajectory`` on ``trajectory_topic`` with
 ``time_from_start_s`` (0.15 s), and optionally ``std_msgs/Float64MultiArray`` on
-``group_command_topic`` for a joint-group position controller. The gripper is not commanded.
+``group_command_topic`` for a joint-group position controller. When the watchdog fires, the
+stop from the last command goes out once as one multi-point JointTrajectory (every
+``brake_sample_s``, at rest at its last point); the group controller gets nothing more (it
+holds its last command). The gripper is not commanded.
 """
 
 from __future__ import annotations
@@ -34,6 +37,10 @@ class OcraSimNode(ControlNode):
         self.pub_traj.publish(trajectory(self.joint_names, q_rad, self.settings.time_from_start_s))
         if self.pub_group is not None:
             self.pub_group.publish(group_command(q_rad))
+        return True
+
+    def send_brake(self, t_s: np.ndarray, q_rad: np.ndarray) -> bool:
+        self.pub_traj.publish(trajectory(self.joint_names, q_rad, t_s))
         return True
 
 

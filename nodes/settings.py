@@ -49,7 +49,16 @@ class ControlSettings(RobotSettings, SkeletonSettings):
     beta: float = param(math.nan, "orientation weight (NaN = the robot config's)")
     gamma: float = param(math.nan, "end-effector weight (NaN = the robot config's)")
     warm_solver: str = param("lbfgs", "lbfgs (warm L-BFGS, exact) | slsqp (the reference's)")
-    max_speed_scale: float = param(1.0, "per-step joint speed limit as a multiple of the URDF velocity (<= 0: off)")
+    jerk_limited: bool = param(
+        True, "jerk-limited commands (Ruckig): each joint within its velocity, acceleration and jerk limits; "
+        "false: the solution is sent as it is (no motion limits)")
+    velocity_scale: float = param(1.0, "command velocity limit as a multiple of the URDF velocity")
+    acceleration_scale: float = param(1.0, "command acceleration limit as a multiple of the robot YAML's (motion_limits)")
+    jerk_scale: float = param(1.0, "command jerk limit as a multiple of the robot YAML's (motion_limits)")
+    target_velocity: str = param(
+        "zero", "zero (the command heads for each solution to arrive at rest: closest on fast motion) | estimate "
+        "(arrives moving with the solution stream: closest on slow motion); docs/solvers.md")
+    brake_sample_s: float = param(0.02, "watchdog: the stop trajectory sent is sampled this often (s)")
     reach_margin: float = param(1.05, "targets farther than margin x robot reach are not solved")
     input_filter: bool = param(True, "One Euro filter + deadband on the targets: a still arm gives a still robot (docs/tracking.md)")
     hypotheses: int = param(0, "other IK branches tracked beside the warm solve; the stream moves to one that stays better (0: off; docs/solvers.md)")
@@ -58,7 +67,8 @@ class ControlSettings(RobotSettings, SkeletonSettings):
 
 @dataclass(frozen=True)
 class SimSettings(ControlSettings):
-    trajectory_topic: str = param("/arm_controller/joint_trajectory", "trajectory_msgs/JointTrajectory, one point")
+    trajectory_topic: str = param(
+        "/arm_controller/joint_trajectory", "trajectory_msgs/JointTrajectory: one point per command; the watchdog's stop as several")
     time_from_start_s: float = param(0.15, "time_from_start of the trajectory point")
     group_command_topic: str = param("", "also publish std_msgs/Float64MultiArray here (a joint-group controller); '' = off")
 

@@ -6,9 +6,13 @@ longer than ``stale_after_s``) is a batched multi-start L-BFGS; later ones warm-
 the previous solution moved on at its last velocity (a warm L-BFGS solve by default, or
 SLSQP, the reference's solver). With ``RetargeterConfig.hypotheses``, a multi-hypothesis
 search (``solvers.hypotheses``) tracks other IK branches beside the warm solve and moves the
-stream to one that stays better; the rate limit takes the command there. A bad
-frame (NaN, degenerate arm, beyond reach) or a failed solve returns ``ok=False`` with the
-reason, and leaves the warm start and the last command untouched.
+stream to one that stays better. The command is not the solution itself: a jerk-limited
+trajectory generator (``command.jerk.JerkLimiter``, ``RetargeterConfig.command``) moves it
+toward each solution within the joints' velocity, acceleration and jerk limits, also to a
+new branch and after a lost stream (it brakes to rest over the gap, then goes on from there);
+``Retargeter.brake`` gives the stop from the current command. A bad frame (NaN, degenerate arm,
+beyond reach) or a failed solve returns ``ok=False`` with the reason, and leaves the warm start
+and the last command untouched.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import numpy as np
 import torch
 
 from . import native
+from .command.jerk import JerkLimitConfig, JerkLimiter
 from .targets.filter import FilterConfig, TargetFilter
 from .targets.human import DEFAULT_PLAUSIBILITY, PACKED_SLICES, ArmPlausibility, HumanFrames, packed_problems
 from .loss.terms import LossConfig
@@ -35,6 +40,7 @@ from .solvers.slsqp import SlsqpConfig, SlsqpSolver
 
 WARM_SOLVERS = ("lbfgs", "slsqp")
 WARM_STARTS = ("predict", "previous")
+SAME_RAD = 1e-9  # a command this close to the solution (every joint) is the solution: not limited
 
 
 @dataclass(frozen=True)
@@ -51,8 +57,11 @@ class RetargeterConfig:
     warm_lbfgs: LbfgsConfig = WARM_LBFGS
     slsqp: SlsqpConfig = SlsqpConfig()
     stale_after_s: float = 0.5  # a gap between good frames longer than this counts as a lost stream
-    max_speed_scale: float | None = 1.0  # per-step limit: scale * URDF joint velocity; None disables it
-    default_dt_s: float = 1.0 / 30.0  # step used for the rate limit when frames carry no time
+    # the command generator: each command moves toward the solution within the joints' velocity,
+    # acceleration and jerk limits (command/jerk.py: URDF velocity, robot YAML motion_limits,
+    # times its scales). None: the command is the solution itself (exact, no motion limits)
+    command: JerkLimitConfig | None = JerkLimitConfig()
+    default_dt_s: float = 1.0 / 30.0  # the command generator's step when frames carry no time
     # A hand beyond margin * the robot's reach is not sent to the solver. 5 % slack: arms whose
     # offsets keep them from straightening fully (UR5) still take a straight human arm.
     reach_margin: float = 1.05
@@ -76,8 +85,8 @@ class RetargeterConfig:
             raise ValueError(f"warm_start must be one of {WARM_STARTS}, got {self.warm_start!r}")
         if not self.reach_margin > 0:
             raise ValueError(f"reach_margin must be > 0, got {self.reach_margin}")
-        if self.max_speed_scale is not None and not self.max_speed_scale > 0:
-            raise ValueError(f"max_speed_scale must be > 0 or None, got {self.max_speed_scale}")
+        if not (math.isfinite(self.default_dt_s) and self.default_dt_s > 0):
+            raise ValueError(f"default_dt_s must be a finite number > 0, got {self.default_dt_s}")
 
 
 @dataclass(frozen=True)
@@ -85,8 +94,8 @@ class RetargetResult:
     ok: bool
     reason: str  # empty when ok, else why no command was produced
     joint_names: tuple[str, ...]
-    q_rad: np.ndarray | None  # the command: solution after the rate limit, within joint limits
-    q_solution_rad: np.ndarray | None  # the solver's solution before the rate limit
+    q_rad: np.ndarray | None  # the command: the generator's state moved toward the solution, within the limits
+    q_solution_rad: np.ndarray | None  # the solver's solution
     loss: float = math.nan  # loss terms at q_rad
     eps_s: float = math.nan
     eps_o: float = math.nan
@@ -94,7 +103,7 @@ class RetargetResult:
     ee_error_m: float = math.nan
     solve_time_s: float = 0.0
     mode: str = ""  # 'multistart' or 'warm'
-    rate_limited: bool = False
+    rate_limited: bool = False  # the command differs from the solution (the motion limits held it back)
     switched: bool = False  # the stream moved to another IK branch on this frame (a better hypothesis)
     alt_loss: float = math.nan  # loss of the best other branch tracked (NaN: no search)
     extra: dict = field(default_factory=dict)
@@ -126,19 +135,21 @@ class Retargeter:
         self._model64 = model.to(dtype=torch.float64, device="cpu")
         self.warm_solver = cfg.warm_solver
         self._slsqp = SlsqpSolver(self._model64, loss, cfg.slsqp) if self.warm_solver == "slsqp" else None
-        v_cmd = model.velocity_np * (cfg.max_speed_scale or 1.0)  # the rate limit's joint speeds
-        self._warm_lbfgs = WarmLbfgs(model, loss, cfg.warm_lbfgs, v_max=v_cmd) if self.warm_solver == "lbfgs" else None
+        self._warm_lbfgs = WarmLbfgs(model, loss, cfg.warm_lbfgs) if self.warm_solver == "lbfgs" else None
         self._fused = self._warm_lbfgs is not None and self._warm_lbfgs.backend == "native"
         self._arm = self._model64.proportions()
         self._p_shoulder0 = self._arm.p_root_shoulder.to("cpu", torch.float64).numpy()
         self._reach_limit_m = reach_limit_m(self._arm, cfg.reach_margin)
         self._native = native.objective_for(self._model64, loss).single() if native.available() else None
-        self._v_max = self._model64.velocity_np.copy()
         self._lo, self._hi = self._model64.lower_np, self._model64.upper_np
         self._periodic = periodic_mask(self._model64)
         self._q_initial = None if q_initial_rad is None else self._clip(np.asarray(q_initial_rad, dtype=np.float64))
         self._hyp, self._filter = self._stream_parts()
+        self._limiter = self._new_limiter()
         self.reset()
+
+    def _new_limiter(self) -> JerkLimiter | None:
+        return None if self.cfg.command is None else JerkLimiter.for_model(self._model64, self.cfg.command)
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -149,7 +160,10 @@ class Retargeter:
         self._warm: np.ndarray | None = None
         self._warm_prev: tuple[np.ndarray, float | None] | None = None  # the solution before, and its time
         self._last_cmd: np.ndarray | None = self._q_initial
-        self._last_t: float | None = None
+        self._last_t: float | None = None  # the time of the last good frame
+        self._cmd_t: float | None = None  # the time of the command's state
+        self._moving = False  # the generator's state is the command's (else it starts at rest at the next one)
+        self._undo = None  # the command state before the last command (withdraw)
         if self._hyp is not None:
             self._hyp.reset()
         if self._filter is not None:
@@ -175,14 +189,18 @@ class Retargeter:
         t0 = time.perf_counter()
         q_home = torch.as_tensor(self._model64.home_q_np(), dtype=torch.float64)
         target = fk_targets(self._model64, q_home)
-        saved = (self._warm, self._last_cmd, self._last_t, self._warm_prev, self._hyp, self._filter)
-        self._warm, self._last_cmd, self._last_t, self._warm_prev = None, None, None, None
+        saved = (self._warm, self._last_cmd, self._last_t, self._warm_prev, self._hyp, self._filter, self._limiter, self._moving,
+                 self._cmd_t, self._undo)  # fmt: skip
+        self._warm, self._last_cmd, self._last_t, self._warm_prev, self._moving = None, None, None, None, False
+        self._cmd_t = self._undo = None
         self._hyp, self._filter = self._stream_parts()
+        self._limiter = self._new_limiter()
         try:
             for k in range(max(1, frames)):
                 self.solve(target, t_s=k * self.cfg.default_dt_s)
         finally:
-            self._warm, self._last_cmd, self._last_t, self._warm_prev, self._hyp, self._filter = saved
+            (self._warm, self._last_cmd, self._last_t, self._warm_prev, self._hyp, self._filter, self._limiter,
+             self._moving, self._cmd_t, self._undo) = saved
         return time.perf_counter() - t0
 
     def _warm_start(self, t_s: float | None) -> np.ndarray:
@@ -231,6 +249,7 @@ class Retargeter:
         t0 = time.perf_counter()
         if target.batch_shape != torch.Size([]):
             raise ValueError(f"Retargeter.solve takes one frame; got batch shape {tuple(target.batch_shape)}")
+        self._undo = None  # withdraw() undoes this frame's command only
         tgt = target.packed()  # (13,) float64: the checks and the native kernel read this
         side = target.side
         problems = [what for what, mask in packed_problems(tgt, self.cfg.plausibility) if mask]
@@ -252,7 +271,7 @@ class Retargeter:
                 target = HumanFrames.from_arrays(*(tgt[sl] for sl in PACKED_SLICES.values()), side=side, dtype=torch.float64)
         elif target.p_hand_m.dtype != torch.float64 or target.p_hand_m.device.type != "cpu":
             target = target.to(dtype=torch.float64, device="cpu")
-        dt_rate = self._rate_dt(t_s, stale)
+        dt = self._step_dt(t_s)
         switched, alt_loss = False, math.nan
         try:  # a solver failure must never escape into a control loop
             if mode == "multistart":
@@ -265,8 +284,8 @@ class Retargeter:
                     if not r.accepted:
                         return self._fail(f"solver: SLSQP did not converge ({r.message})", t0, mode)
                     q, f_q = r.q_rad, r.loss
-                elif self._fused:  # the native warm step: solve, clip, rate limit and terms in one call
-                    w = self._warm_lbfgs.step(tgt, self._warm_start(t_s), self._last_cmd, dt_rate)
+                elif self._fused:  # the native warm step: solve, clip and terms at the solution in one call
+                    w = self._warm_lbfgs.step(tgt, self._warm_start(t_s))
                     if not w.accepted:
                         return self._fail("solver: warm L-BFGS gave a non-finite loss", t0, mode)
                     q, f_q = w.q_rad, w.loss
@@ -277,33 +296,100 @@ class Retargeter:
                     q, f_q = w.q_rad, w.loss
                 if self._hyp is not None:
                     q_in = self._clip(q)
-                    h = self._hyp.update(target, tgt, q_in, f_q, self.cfg.default_dt_s if dt_rate is None else dt_rate)
+                    h = self._hyp.update(target, tgt, q_in, f_q, dt if dt > 0 else self.cfg.default_dt_s)
                     alt_loss, switched = h.loss, h.switch
                     if switched:  # another branch stayed better: the stream moves there
                         q = nearest_equivalent(h.q_rad, q_in, self._periodic, self._lo, self._hi)
                         self._warm_prev = None  # no velocity carries over into the new branch
-                if self._fused and not switched:
-                    return self._accept(w.q_rad, w.cmd_rad, w.rate_limited, w.cmd_terms, mode, t_s, t0, alt_loss=alt_loss)
+            if not np.all(np.isfinite(q)):
+                return self._fail("solver: non-finite solution", t0, mode)
+            q = self._clip(q)
+            cmd, limited = self._command(q, dt, jump=switched or mode == "multistart", stale=stale)
+            if self._fused and mode == "warm" and not switched and not limited:
+                terms = w.terms  # the kernel's terms at the solution, which is the command
+            else:
+                terms = self._terms(cmd, target, tgt)
         except Exception as exc:
+            self.withdraw()  # a command state moved before the failure goes back
             return self._fail(f"solver error: {type(exc).__name__}: {exc}", t0, mode)
-        if not np.all(np.isfinite(q)):
-            return self._fail("solver: non-finite solution", t0, mode)
-        q = self._clip(q)
-        cmd, limited = q, False
-        if dt_rate is not None:
-            step = self.cfg.max_speed_scale * self._v_max * dt_rate
-            cmd = self._clip(self._last_cmd + np.minimum(np.maximum(q - self._last_cmd, -step), step))
-            limited = bool(np.any(np.abs(cmd - q) > 1e-12))
-        return self._accept(q, cmd, limited, self._terms(cmd, target, tgt), mode, t_s, t0, switched, alt_loss)
+        return self._accept(q, cmd, limited, terms, mode, t_s, t0, switched, alt_loss)
 
-    def _rate_dt(self, t_s: float | None, stale: bool) -> float | None:
-        """The time step (s) of this frame's rate limit, or None where no limit applies (disabled,
-        or no command yet). After a lost stream, one nominal step: move no faster than that."""
-        if self.cfg.max_speed_scale is None or self._last_cmd is None:
-            return None
-        if stale or t_s is None or self._last_t is None:
+    def _step_dt(self, t_s: float | None) -> float:
+        """The time (s) the command moves on at this frame: since the command's state (the last
+        command, or the end of a stop), or one nominal step (``default_dt_s``) where a frame
+        carries no time or no command came before."""
+        if t_s is None or self._cmd_t is None:
             return self.cfg.default_dt_s
-        return max(t_s - self._last_t, 0.0)
+        return max(t_s - self._cmd_t, 0.0)
+
+    def _command(self, q: np.ndarray, dt: float, jump: bool, stale: bool) -> tuple[np.ndarray, bool]:
+        """The command for solution ``q`` after ``dt`` s, and whether it differs from ``q``. The
+        first command (none before, no ``q_initial_rad``) is the solution itself, at rest;
+        after a reset the generator starts at rest at the last command. ``jump``: the solution
+        may have jumped (multi-start, a new branch): the command arrives there at rest.
+        ``stale``: the stream was lost for ``dt``: the command brakes over the gap (as far as
+        the stop goes) and this frame's command is where that leaves it."""
+        lim = self._limiter
+        self._undo = (self._last_cmd, self._cmd_t, self._moving, (lim.q, lim.v, lim.a) if lim is not None and self._moving else None)
+        if lim is None:
+            return q, False
+        if stale and self._moving:
+            self._limiter.brake_step(dt)
+            dt = 0.0
+        if not self._moving:
+            self._moving = True
+            if self._last_cmd is None:
+                self._limiter.reset(q)
+                return q, False
+            self._limiter.reset(self._last_cmd)
+        cmd = self._limiter.step(q, dt, v_target=np.zeros(len(q)) if jump else None)
+        if np.all(np.abs(cmd - q) <= SAME_RAD):
+            return q, False
+        return cmd, True
+
+    @property
+    def command_at_rest(self) -> bool:
+        """The command generator is at rest (or there is none): :meth:`brake` has nothing to stop."""
+        return self._limiter is None or not self._moving or self._limiter.at_rest
+
+    def brake(self, dt_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The stop from the current command: each joint brought to rest as fast as its velocity,
+        acceleration and jerk limits allow (``JerkLimiter.brake``), sampled every ``dt_s``
+        (default ``default_dt_s``) from ``t = 0`` (the current command) to the moment the last
+        joint is at rest: ``(t_s (N,), q_rad (N, dof))``, ``t_s`` from the last frame's time. The
+        command is then at rest at ``q_rad[-1]`` at the stop's end (the last frame's time +
+        ``t_s[-1]``), and the next frame moves on from there. Without a generator
+        (``command=None``) or already at rest: one sample, the last command; before any command:
+        none."""
+        dt = self.cfg.default_dt_s if dt_s is None else dt_s
+        if self._last_cmd is None:
+            return np.zeros(0), np.zeros((0, self.model.dof))
+        if self.command_at_rest:
+            return np.zeros(1), self._last_cmd[None].copy()
+        t, q = self._limiter.brake(dt)
+        self._last_cmd, self._undo = q[-1].copy(), None
+        if self._cmd_t is not None:
+            self._cmd_t += float(t[-1])
+        return t, q
+
+    def settle(self) -> None:
+        """The robot is at rest at the last command (e.g. a trajectory goal ending at rest there
+        has finished): the command generator's velocity and acceleration are set to zero."""
+        self._undo = None
+        if self._limiter is not None and self._moving and self._last_cmd is not None:
+            self._limiter.reset(self._last_cmd)
+
+    def withdraw(self) -> None:
+        """The last command was not sent (it aged past a limit during the solve, or the stream
+        went stale): the command's state goes back to before it, so the next command, and the
+        stop, continue from what the robot was last given. Once per command; the warm start
+        keeps the solution."""
+        if self._undo is None:
+            return
+        self._last_cmd, self._cmd_t, self._moving, state = self._undo
+        self._undo = None
+        if state is not None:
+            self._limiter.reset(*state)
 
     def _accept(self, q: np.ndarray, cmd: np.ndarray, limited: bool, terms, mode: str, t_s: float | None, t0: float,
                 switched: bool = False, alt_loss: float = math.nan) -> RetargetResult:  # fmt: skip
@@ -312,5 +398,5 @@ class Retargeter:
         self._warm = q
         self._last_cmd = cmd
         if t_s is not None:
-            self._last_t = t_s
+            self._last_t = self._cmd_t = t_s
         return RetargetResult(True, "", self.joint_names, cmd, q, *terms, time.perf_counter() - t0, mode, limited, switched, alt_loss)

@@ -7,9 +7,13 @@
 - ``multistart``: batched multi-start L-BFGS over every frame of a chunk at once; each
   frame independently gets the best of K starts; with ``sweeps``, then propagation sweeps
   along the chunk (each frame re-solved from its neighbour's solution, the better kept).
-- ``sequence`` (default): the same K candidates per frame, then one IK branch chosen along
-  the whole chunk by dynamic programming, refined with a temporal smoothness term and
-  clipped to the URDF joint-velocity limits (:mod:`.sequence`).
+- ``sequence`` (default): candidates from branch tracks (``solvers.tracks``: keyframe
+  multi-starts followed forward and backward frame by frame), one IK branch chosen along the
+  chunk by dynamic programming (:mod:`.sequence`), then its timing on the whole clip:
+  ``source`` (default) keeps the clip's clock, the chosen path where it keeps the robot's
+  velocity, acceleration and jerk limits, else its jerk-limited tracking (``command.jerk``, as
+  live: the robot lags where the person is faster); ``retime`` keeps the chosen poses on their
+  time-optimal clock under the velocity and acceleration limits (:mod:`.retime`, TOPP-RA).
 
 Chunks of ``chunk_frames`` frames keep memory bounded whatever the clip length; in
 ``sequence`` mode each chunk looks ``overlap_frames`` ahead and starts from the last frame
@@ -37,16 +41,11 @@ from ..model.robot import RobotModel
 from ..solvers.lbfgs import LbfgsConfig, lbfgs_multistart, resolve_backend, sweep_refine
 from ..solvers.slsqp import SlsqpConfig
 from ..io.trajectory import Trajectory
-from .sequence import (
-    SequenceConfig,
-    carry_candidates,
-    enforce_velocity,
-    refine_path,
-    retime,
-    select_path,
-    unwrap_path,
-    velocity_violations,
-)
+from ..solvers.tracks import branch_candidates
+from .retime import retime_path
+from ..command.jerk import JerkLimiter, track_path
+from ..command.metrics import acceleration_violations, jerk_violations, lag_s, velocity_violations
+from .sequence import SequenceConfig, select_path, unwrap_path
 
 MODES = ("sequence", "multistart", "per-frame")
 
@@ -95,7 +94,8 @@ class ClipResult:
     invalid_frames: int  # frames with no usable target (NaN, degenerate arm)
     unreachable_frames: int  # valid frames whose hand lies beyond the robot's reach
     velocity_violations: int  # steps where a joint moves faster than its URDF limit
-    velocity_clipped_frames: int = 0  # sequence mode: frames moved by the final velocity clip
+    velocity_clipped_frames: int = 0  # sequence source timing: frames where the command is not the chosen pose
+    acceleration_violations: int = 0  # frames where a joint accelerates beyond its limit (robot YAML motion_limits)
     extra: dict = field(default_factory=dict)
 
     @property
@@ -141,6 +141,14 @@ def _evaluate(model: RobotModel, q_rad: np.ndarray, targets: HumanFrames, loss: 
     cols = {c: np.full(T, np.nan) for c in ("loss", "eps_s", "eps_o", "eps_ee", "ee_error_m")}
     ok = np.isfinite(q_rad).all(axis=1)
     idx = np.flatnonzero(ok)
+    if model.device.type == "cpu" and model.dtype == torch.float64 and native.available():  # the kernel: ~1 us a frame
+        obj = native.objective_for(model, loss)
+        for s in range(0, len(idx), chunk):
+            sel = idx[s : s + chunk]
+            t = obj.loss_terms(q_rad[sel], native.target_array(targets[torch.as_tensor(sel)]))
+            for k, name in enumerate(("loss", "eps_s", "eps_o", "eps_ee", "ee_error_m")):
+                cols[name][sel] = t[:, k]
+        return cols
     for s in range(0, len(idx), chunk):
         sel = idx[s : s + chunk]
         q = torch.as_tensor(q_rad[sel], dtype=model.dtype, device=model.device)
@@ -181,48 +189,19 @@ def _solve_multistart(model, targets, valid, loss, cfg, progress) -> np.ndarray:
     return q
 
 
-def _frame_loss(model: RobotModel, tgt: HumanFrames, loss: LossConfig, cfg: RetargetConfig):
-    """``loss_at(t, q (m, dof)) -> (m,)``: the loss of configurations at frame ``t`` of the chunk's
-    targets ``tgt`` (the native kernel where the multi-start runs on it, else the torch definition)."""
-    if resolve_backend(cfg.multistart, model) == "native":
-        obj, packed = native.objective_for(model, loss), native.target_array(tgt)
-        return lambda t, q: obj.evaluate(q, packed[t])[0]
+def _solve_sequence(model, targets, valid, t_s, loss, cfg, progress) -> tuple[np.ndarray, np.ndarray, int, dict]:
+    """Returns ``(q (T, dof), output times (T,), frames the feasibility step moved, timing details)``.
 
-    def loss_at(t: int, q: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            qt = torch.as_tensor(q, dtype=model.dtype, device=model.device)
-            return ocra_loss(model, qt, tgt[t], loss).total.cpu().to(torch.float64).numpy()
-
-    return loss_at
-
-
-def _polish(model, tgt, loss, cfg, cand_q, cand_loss, k_own: int) -> tuple[np.ndarray, np.ndarray]:
-    """The carried candidates (columns ``k_own:``) re-solved at their own frame: a short warm
-    L-BFGS from each (``sequence.carry_iters`` iterations), so they are that frame's local optima
-    as the multi-start's own are; slots with no carried candidate keep their infinite loss."""
-    carried = cand_q[:, k_own:]
-    N, M, n = carried.shape
-    lc = LbfgsConfig(num_starts=M, max_iter=cfg.sequence.carry_iters, restart_every=0, backend=cfg.multistart.backend)
-    res = lbfgs_multistart(model, tgt, loss, lc, warm=torch.as_tensor(carried, dtype=model.dtype, device=model.device),
-                           return_all=True)  # fmt: skip
-    q = res.q_all.detach().cpu().to(torch.float64).numpy()
-    f = res.loss_all.detach().cpu().to(torch.float64).numpy()
-    empty = ~np.isfinite(cand_loss[:, k_own:])
-    f = np.where(empty | ~np.isfinite(f), np.inf, f)
-    return np.concatenate([cand_q[:, :k_own], q], axis=1), np.concatenate([cand_loss[:, :k_own], f], axis=1)
-
-
-def _solve_sequence(model, targets, valid, t_s, loss, cfg, progress) -> tuple[np.ndarray, np.ndarray, int]:
-    """Returns ``(q (T, dof), output times (T,), frames moved by the velocity clip)``."""
+    Per chunk: branch candidates (``solvers.tracks``: keyframe multi-starts, their solutions
+    tracked forward and backward), one branch chosen along the chunk from the committed frame
+    before (``select_path``), unwrapped. Then on the whole path the timing's feasibility step."""
     T, n = len(valid), model.dof
     q = np.full((T, n), np.nan)
-    t_out = np.asarray(t_s, dtype=np.float64).copy()
     scfg = cfg.sequence
-    v_max = model.velocity_np * scfg.velocity_scale
+    v_max = model.velocity_np * scfg.command.velocity_scale
     continuous = ~model.bounded.cpu().numpy()
     periodic, lo, hi = periodic_mask(model), model.lower_np, model.upper_np  # +-2 pi joints compared modulo 2 pi
-    q_prev = t_prev = t_prev_out = None
-    clipped = 0
+    q_prev = t_prev = None
     for s in range(0, T, cfg.chunk_frames):
         e = min(s + cfg.chunk_frames, T)
         e_look = min(e + cfg.overlap_frames, T)
@@ -230,39 +209,41 @@ def _solve_sequence(model, targets, valid, t_s, loss, cfg, progress) -> tuple[np
         sel = span[valid[s:e_look]]
         if len(sel):
             tgt = targets[torch.as_tensor(sel, device=model.device)]  # the chunk's usable frames
-            res = _multistart_chunk(model, tgt, loss, cfg, True)
-            cand_q = res.q_all.detach().cpu().to(torch.float64).numpy()
-            cand_loss = res.loss_all.detach().cpu().to(torch.float64).numpy()
+            cand_q, cand_loss, _ = branch_candidates(model, tgt, loss, cfg.multistart, scfg.tracks, warm_first=q_prev)
             t_sel = t_s[sel]
             # full-turn joints: chosen in one canonical turn, then each takes the equivalent nearest the frame before
             cand_q = canonical(cand_q, periodic, lo, hi)
-            if scfg.carry and scfg.timing == "source":
-                cand_q, cand_loss = carry_candidates(cand_q, cand_loss, _frame_loss(model, tgt, loss, cfg))
-                cand_q, cand_loss = _polish(model, tgt, loss, cfg, cand_q, cand_loss, res.q_all.shape[1])
-                cand_q = canonical(cand_q, periodic, lo, hi)
             q_from = None if q_prev is None else canonical(q_prev, periodic, lo, hi)
             pick = select_path(cand_q, cand_loss, t_sel, v_max, continuous, scfg, q_from, t_prev)
             path = unwrap_path(cand_q[np.arange(len(sel)), pick], periodic, q_prev, lo, hi)
-            if scfg.timing == "source":
-                path, _ = enforce_velocity(path, t_sel, v_max, model.lower_np, model.upper_np, q_prev, t_prev)
-                if scfg.refine:
-                    q_init = torch.as_tensor(path, dtype=model.dtype, device=model.device)
-                    path = refine_path(model, tgt, q_init, t_sel, loss, scfg, q_prev, t_prev)
-                    path = path.cpu().to(torch.float64).numpy()
-                path, k = enforce_velocity(path, t_sel, v_max, model.lower_np, model.upper_np, q_prev, t_prev)
-                clipped += int(k)
             q[sel] = path  # overlap frames are overwritten by the next chunk
-        if scfg.timing == "retime":
-            block = q[s:e]
-            t_out[s:e] = retime(block, t_s[s:e], v_max, continuous, t_prev_out, q_prev, t_prev)
-        committed = np.flatnonzero(np.isfinite(q[s:e]).all(axis=1))
-        if len(committed):
-            k = s + committed[-1]
-            q_prev, t_prev = q[k].copy(), float(t_s[k])
-            t_prev_out = float(t_out[k])
+            committed = np.flatnonzero(sel < e)
+            if len(committed):
+                q_prev, t_prev = path[committed[-1]].copy(), float(t_sel[committed[-1]])
         progress(e - s)
     q[~valid] = np.nan
-    return q, t_out, clipped
+    t_out = np.asarray(t_s, dtype=np.float64).copy()
+    moved, info = 0, {}
+    if scfg.timing == "source":  # the chosen path where it is feasible, else its jerk-limited tracking
+        path = q
+        cmd = scfg.command
+        v, a, j = model.velocity_np * cmd.velocity_scale, model.acceleration_np * cmd.acceleration_scale, model.jerk_np * cmd.jerk_scale
+        feasible = not (velocity_violations(path, t_out, v, continuous).any() or acceleration_violations(path, t_out, a, continuous).any()
+                        or jerk_violations(path, t_out, j, continuous).any())  # fmt: skip
+        if not feasible:
+            q = track_path(path, t_out, JerkLimiter.for_model(model, cmd))
+        moved = int((np.abs(q - path) > 1e-9).any(axis=1).sum())
+        info = {"path_q_rad": path}  # the chosen path, for the lag (measured after the solve's clock stops)
+    else:  # the time-optimal clock of the chosen path (TOPP-RA), from the clip's first frame time
+        cmd = scfg.command
+        rt = retime_path(q, v_max, model.acceleration_np * cmd.acceleration_scale, continuous, t_s, source_pace=scfg.retime_pace)
+        t_out = float(t_s[0]) + rt.t_s
+        if scfg.retime_jerk:
+            path = q
+            q = track_path(path, t_out, JerkLimiter.for_model(model, cmd))
+            moved = int((np.abs(q - path) > 1e-9).any(axis=1).sum())
+        info = {"time_scale": rt.time_scale, "retime_segments": rt.segments, "retime_grid_points": rt.grid_points}
+    return q, t_out, moved, info
 
 
 def _solve_per_frame(model, targets, valid, t_s, loss, cfg, progress) -> np.ndarray:
@@ -272,7 +253,7 @@ def _solve_per_frame(model, targets, valid, t_s, loss, cfg, progress) -> np.ndar
         multistart=cfg.multistart,
         slsqp=cfg.slsqp,
         stale_after_s=math.inf,
-        max_speed_scale=None,
+        command=None,  # offline the solution itself: no command generator (no robot to protect)
         reach_margin=math.inf,
         filter=None,  # prepare_targets filtered the clip already (RetargetConfig.filter)
     )
@@ -342,14 +323,18 @@ def retarget_targets(
     if cfg.mode == "multistart":
         q = _solve_multistart(model, targets, valid, loss, cfg, progress)
     elif cfg.mode == "sequence":
-        q, t_out, clipped = _solve_sequence(model, targets, valid, t_s, loss, cfg, progress)
+        q, t_out, clipped, extra = _solve_sequence(model, targets, valid, t_s, loss, cfg, progress)
     else:
         q = _solve_per_frame(model, targets, valid, t_s, loss, cfg, progress)
     solve_s = time.perf_counter() - t0
+    path = extra.pop("path_q_rad", None)
+    if path is not None and len(t_out) > 1:  # source timing: how far the command trails the chosen path
+        extra["lag_s"] = lag_s(q, path, t_out, resolution_s=float(np.median(np.diff(t_out))), continuous=~model.bounded.cpu().numpy())
     cols = _evaluate(model, q, targets, loss, max(cfg.chunk_frames, 1))
     ok = np.isfinite(q).all(axis=1)
     continuous = ~model.bounded.cpu().numpy()
     viol = velocity_violations(q, t_out, model.velocity_np, continuous)
+    acc = acceleration_violations(q, t_out, model.acceleration_np, continuous)
     if cfg.mode == "sequence" and cfg.sequence.timing == "retime":
         extra["time_stretch"] = float((t_out[-1] - t_out[0]) / (t_s[-1] - t_s[0])) if len(t_s) > 1 else 1.0
     traj = Trajectory(model.name, model.joint_names, t_out, q, ok, **cols)
@@ -361,6 +346,7 @@ def retarget_targets(
         unreachable_frames=int((valid & ~reach).sum()),
         velocity_violations=int(viol.sum()),
         velocity_clipped_frames=clipped,
+        acceleration_violations=int(acc.sum()),
         extra=extra,
     )
 

@@ -146,7 +146,7 @@ def test_per_frame_best_takes_the_lower_loss_of_every_method(rx200, stream):
 def test_live_run_tracks_a_reachable_stream_within_the_velocity_limits(rx200, stream):
     model, cfg = rx200
     q, targets, t = stream
-    run = run_live(model, cfg.loss, t, targets, RetargeterConfig(filter=None))  # exact targets: no filter lag
+    run = run_live(model, cfg.loss, t, targets, RetargeterConfig(filter=None, command=None))  # exact targets: no filter lag
     assert run.extra["no_command"] == 0
     r = frame_metrics(model, run.q_rad, t, targets, cfg.loss, losses(model, q, targets, cfg.loss), run.solve_s,
                       q_cmd_rad=run.q_cmd_rad).summary()  # fmt: skip

@@ -54,7 +54,7 @@ def test_a_solution_a_turn_away_comes_back_to_the_last_command():
     # the +-2 pi limits (about 0.3 and 0.3 - 2 pi) the command must be the one near it
     q_last = q.numpy().copy()
     q_last[0] = q_last[0] - TWO_PI + 0.05
-    rt = Retargeter(model, cfg.loss, RetargeterConfig(max_speed_scale=None), q_initial_rad=q_last)
+    rt = Retargeter(model, cfg.loss, RetargeterConfig(command=None), q_initial_rad=q_last)
     r = rt.solve(target, t_s=0.0)
     assert r.ok and r.mode == "multistart"
     assert abs(r.q_rad[0] - q_last[0]) < 0.2, (r.q_rad[0], q_last[0])

@@ -298,6 +298,14 @@ def test_04_custom_urdf_arm(tmp_path):
     assert np.allclose(t, np.arange(T) / fps)
     assert_within_limits(q, lower, upper)
     assert_velocity_limited(q, t, v_max)
+    # the commands are jerk-limited too: a bare URDF's default motion limits (docs/robots.md),
+    # by divided differences
+    from ocra_torch.command import motion_report
+    from ocra_torch.model.robot import ACCELERATION_PER_VELOCITY, JERK_PER_ACCELERATION
+
+    a_max = ACCELERATION_PER_VELOCITY * v_max
+    rep = motion_report(q, t, v_max, a_max, JERK_PER_ACCELERATION * a_max, rtol=1e-6)
+    assert (rep.velocity_violations, rep.acceleration_violations, rep.jerk_violations) == (0, 0, 0), rep
 
     # The EE error it reports is the true one: the demo arm normalised by hand (shoulder to
     # the robot's shoulder point, each segment's direction scaled to the robot's lengths)
@@ -315,9 +323,10 @@ def test_04_custom_urdf_arm(tmp_path):
     assert np.allclose(ee_m, true_ee_m, atol=2e-4)  # the printed forearm has 0.1 mm steps
     printed_mm = float(re.search(r"EE error median ([\d.]+) mm", out).group(1))
     assert printed_mm == pytest.approx(1e3 * np.median(true_ee_m), abs=0.2)
-    # ... and it follows the motion: far closer than an arm left at its home pose would be.
+    # ... and it follows the motion: far closer than an arm left at its home pose would be
+    # (the jerk-limited command trails the demo's fast waving: measured 0.40x home)
     home_ee_m = np.linalg.norm(link_position(fk, {}, RX200_EE) - p_hand, axis=1)
-    assert np.median(true_ee_m) < 0.25 * np.median(home_ee_m)
+    assert np.median(true_ee_m) < 0.5 * np.median(home_ee_m)
 
 
 @pytest.mark.parametrize("script", ["01_library_basics.py", "02_live_from_video.py", "03_offline_from_bvh.py", "04_custom_urdf_arm.py"])

@@ -91,8 +91,8 @@ def test_a_start_on_a_joint_limit_can_leave_it(robot, side):
         e = errors(m64, r.q_rad[None], tg.unsqueeze(0))
         assert e["ee_m"][0] < 1e-5 and e["orientation_deg"][0] < 1e-2, f"joint {j} ({m64.joint_names[j]})"
 
-        kernel = native.objective_for(m64, cfg.loss).warm_step(WARM_LBFGS, m64.lower_np, m64.upper_np, m64.velocity_np)
-        q, _, _, _, _ = kernel.run(tg.packed(), q0, 0.0, WARM_LBFGS.max_iter)  # no margin
+        kernel = native.objective_for(m64, cfg.loss).warm_step(WARM_LBFGS, m64.lower_np, m64.upper_np)
+        q, _, _ = kernel.run(tg.packed(), q0, 0.0, WARM_LBFGS.max_iter)  # no margin
         moved = abs(float(q[j]) - limit[j])
         assert moved < 0.05, f"joint {j} moved {moved} rad of the 0.1 towards its target without the margin"
     assert START_MARGIN > 0
@@ -116,35 +116,25 @@ def test_cold_solves_get_the_cold_budget_and_bad_targets_are_not_accepted(robot)
 
 
 @needs_native
-def test_step_is_the_solve_then_the_rate_limit_then_the_commands_terms(robot):
-    """WarmLbfgs.step (one kernel call) against its parts done separately: the solve, the rate
-    limit written out here, and the loss terms of the torch definition at the command."""
+def test_step_is_the_solve_then_the_solutions_terms(robot):
+    """WarmLbfgs.step (one kernel call) against its parts done separately: the solve, and the
+    loss terms of the torch definition at the solution."""
     from ocra_torch.loss.objective import ocra_loss
 
     model, cfg = robot
     q_true, tg = _stream(model, 12)
-    v_max = 0.2 * model.velocity_np  # slow enough that some joints are limited
-    solver = WarmLbfgs(model, cfg.loss, v_max=v_max)
-    dt, limited_any = 1 / 30, False
+    solver = WarmLbfgs(model, cfg.loss)
     for k in range(2, 12):
-        q0, q_last = q_true[k - 1], q_true[k - 2]
-        s = solver.step(tg[k].packed(), q0, q_last, dt)
+        q0 = q_true[k - 1]
+        s = solver.step(tg[k].packed(), q0)
         ref = solver.solve(tg[k], q0)
         np.testing.assert_array_equal(s.q_rad, ref.q_rad)
         assert s.accepted and s.loss == ref.loss
-        cmd = np.clip(q_last + np.clip(ref.q_rad - q_last, -v_max * dt, v_max * dt), model.lower_np, model.upper_np)
-        np.testing.assert_allclose(s.cmd_rad, cmd, rtol=0, atol=1e-15)
-        assert s.rate_limited == bool(np.any(np.abs(cmd - ref.q_rad) > 1e-12))
-        limited_any |= s.rate_limited
         with torch.no_grad():
-            t = ocra_loss(model, torch.as_tensor(cmd), tg[k], cfg.loss)
-            ee = float((model.fk(torch.as_tensor(cmd)).p_root_chain[-1] - tg[k].p_hand_m).norm())
-        np.testing.assert_allclose(s.cmd_terms, (float(t.total), float(t.eps_s), float(t.eps_o), float(t.eps_ee), ee),
+            t = ocra_loss(model, torch.as_tensor(s.q_rad), tg[k], cfg.loss)
+            ee = float((model.fk(torch.as_tensor(s.q_rad)).p_root_chain[-1] - tg[k].p_hand_m).norm())
+        np.testing.assert_allclose(s.terms, (float(t.total), float(t.eps_s), float(t.eps_o), float(t.eps_ee), ee),
                                    rtol=1e-10, atol=1e-13)  # fmt: skip
-    assert limited_any
-    free = solver.step(tg[3].packed(), q_true[2])  # no last command: the command is the solution
-    np.testing.assert_array_equal(free.cmd_rad, free.q_rad)
-    assert not free.rate_limited
 
 
 @needs_native
@@ -156,8 +146,8 @@ def test_step_keeps_a_non_finite_solution_non_finite(robot):
     solver = WarmLbfgs(model, cfg.loss)
     q0 = q_true[0].copy()
     q0[1] = np.nan
-    s = solver.step(tg[1].packed(), q0, q_true[0], 1 / 30)
-    assert not s.accepted and np.isnan(s.q_rad[1]) and np.isnan(s.cmd_rad[1])
+    s = solver.step(tg[1].packed(), q0)
+    assert not s.accepted and np.isnan(s.q_rad[1])
     bad = tg[1].packed().copy()
     bad[3] = np.nan
-    assert not solver.step(bad, q_true[0], q_true[0], 1 / 30).accepted
+    assert not solver.step(bad, q_true[0]).accepted

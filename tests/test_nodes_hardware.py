@@ -48,8 +48,11 @@ def node_main(out_path: str, ros_args: list[str]) -> None:
     holder = {}
 
     def build_arm(joint_names, q_rad, duration_s, tolerance_s):
-        rec["arm_built"].append([time.time(), list(joint_names), [float(v) for v in q_rad], duration_s, tolerance_s])
-        return Fibonacci.Goal(order=int(round(1000 * duration_s)))
+        """A one-point goal (q_rad (dof,), one duration) or the watchdog's stop (points (N, dof) at (N,) times)."""
+        points = np.atleast_2d(q_rad)
+        end_s = float(np.max(duration_s))
+        rec["arm_built"].append([time.time(), list(joint_names), [float(v) for v in points[-1]], end_s, tolerance_s, len(points)])
+        return Fibonacci.Goal(order=int(round(1000 * end_s)))
 
     def build_grip(position, max_effort):
         rec["grip_built"].append([time.time(), position, max_effort])
@@ -255,7 +258,7 @@ def test_goals_wait_for_servers_and_joint_states(run):
 
 def test_one_goal_at_a_time_with_the_timing_rule(run):
     assert run["max_active"] == 1
-    for t, names, q, duration, tol in run["arm_built"]:
+    for t, names, q, duration, tol, n_points in run["arm_built"]:
         assert names == run["joint_names"]
         assert duration >= MIN_GOAL_S and tol == 1.0
     # every built goal reached the server, in order, carrying its duration
@@ -296,10 +299,13 @@ def test_gripper_goals_only_on_change(run):
 
 
 def test_watchdog_stops_goals_when_the_stream_stops(run):
+    """No goal after the stream stopped; each goal awaited ended at rest (the generator is told so),
+    so the watchdog has no stop to send."""
     stop = run["stream_stop_s"]
     late = [b for b in run["arm_built"] if b[0] > stop + 0.5 + 0.2]
     assert late == []
-    assert "watchdog" in run["log"]
+    assert all(b[5] == 1 for b in run["arm_built"])
+    assert "watchdog" in run["log"] and "no stop to send" in run["log"]
 
 
 def test_fake_skeleton_pub_streams(run):
@@ -355,6 +361,13 @@ def test_goal_filling_on_stand_in_messages():
     assert list(pt.positions) == [0.5, -1.0]
     assert (pt.time_from_start.sec, pt.time_from_start.nanosec) == (2, 250_000_000)
     assert (goal.goal_time_tolerance.sec, goal.goal_time_tolerance.nanosec) == (1, 0)
+    # the watchdog's stop: several points at their times
+    stop = fill_follow_joint_trajectory_goal(SimpleNamespace(), ["a", "b"], np.array([[0.5, -1.0], [0.6, -1.1], [0.62, -1.12]]),
+                                             np.array([0.02, 0.04, 0.055]), 1.0)  # fmt: skip
+    assert [list(p.positions) for p in stop.trajectory.points] == [[0.5, -1.0], [0.6, -1.1], [0.62, -1.12]]
+    assert [p.time_from_start.nanosec for p in stop.trajectory.points] == [20_000_000, 40_000_000, 55_000_000]
+    with pytest.raises(ValueError, match="2 points"):
+        fill_follow_joint_trajectory_goal(SimpleNamespace(), ["a", "b"], np.zeros((2, 2)), np.array([0.1]), 1.0)
     g = fill_gripper_goal(SimpleNamespace(command=SimpleNamespace()), 1.0, 50.0)
     assert g.command.position == 1.0 and g.command.max_effort == 50.0
 

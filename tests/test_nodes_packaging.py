@@ -281,12 +281,25 @@ def test_watchdog_latest_slot_and_command_clock():
     for k in range(3):
         slot.put(k)
     assert slot.take(0.01) == 2 and slot.dropped == 2 and slot.take(0.01) is None
+    # wake() ends a waiting take (the watchdog hands the solver thread its stop this way)
+    import threading
+
+    out = []
+    waiter = threading.Thread(target=lambda: out.append(slot.take(600.0)))
+    waiter.start()
+    slot.wake()
+    waiter.join(60.0)
+    assert out == [None]
+    slot.put(7)
+    slot.wake()
+    assert slot.take(0.01) == 7 and slot.take(0.01) is None  # an item still comes out; the wake is used up
     clock = CommandClock(max_step_s=0.15)
     assert clock.tick(100.0) == 0.0 and clock.tick(100.05) == pytest.approx(0.05)
     assert clock.tick(102.0) == pytest.approx(0.2)  # a 1.95 s gap counts as 0.15 s
 
 
 def test_loss_and_retargeter_config_from_parameters():
+    from ocra_torch.command import JerkLimitConfig
     from ocra_torch.loss.terms import LossConfig
     from ocra_torch.nodes.control import loss_config, retargeter_config
     from ocra_torch.nodes.settings import SimSettings
@@ -294,8 +307,14 @@ def test_loss_and_retargeter_config_from_parameters():
     base = LossConfig(alpha=0.67, beta=0.33, gamma=1.34)
     assert loss_config(base, SimSettings()) == dataclasses.replace(base, kind="exact")
     assert loss_config(base, SimSettings(beta=0.5, loss_kind="reference")).beta == 0.5
-    rc = retargeter_config(SimSettings(max_speed_scale=0.0))
-    assert rc.max_speed_scale is None and math.isinf(rc.stale_after_s)
+    rc = retargeter_config(SimSettings())
+    assert rc.command == JerkLimitConfig() and math.isinf(rc.stale_after_s)  # the library's command generator
+    assert retargeter_config(SimSettings(jerk_limited=False)).command is None
+    scaled = retargeter_config(SimSettings(velocity_scale=0.5, acceleration_scale=0.25, jerk_scale=2.0, target_velocity="estimate"))
+    assert scaled.command == JerkLimitConfig(velocity_scale=0.5, acceleration_scale=0.25, jerk_scale=2.0, target_velocity="estimate")
+    for bad in (dict(jerk_scale=0.0), dict(target_velocity="fast"), dict(brake_sample_s=0.0)):
+        with pytest.raises(ValueError, match="parameter"):
+            retargeter_config(SimSettings(**bad))
     assert rc.hypotheses is None  # the branch search is off by default, as in the library
     assert retargeter_config(SimSettings(hypotheses=5)).hypotheses.num_hypotheses == 5
     assert rc.filter is not None and retargeter_config(SimSettings(input_filter=False)).filter is None

@@ -4,7 +4,8 @@ The driver (this file run as a script) starts the installed ``ocra_sim_node`` ex
 ``config/rx200.yaml`` and publishes a skeleton made by the robot's own FK along a smooth
 joint motion q*(t) (so every target is reachable and the right answer is known), in phases:
 track, pause (watchdog), resume, bad messages only, bad and good mixed. It records every
-message in and out; the tests below assert on that record.
+message in and out; the tests below assert on that record. One-point trajectories are the
+commands; a multi-point one is the stop the node sends when its watchdog fires.
 """
 
 from __future__ import annotations
@@ -92,7 +93,9 @@ def driver(out_path: str) -> None:
     node.create_subscription(
         JointTrajectory, "/arm_controller/joint_trajectory",
         lambda m: rec["traj"].append([time.time(), list(m.joint_names), list(m.points[0].positions),
-                                      m.points[0].time_from_start.sec + 1e-9 * m.points[0].time_from_start.nanosec, len(m.points)]), 100)
+                                      m.points[0].time_from_start.sec + 1e-9 * m.points[0].time_from_start.nanosec, len(m.points),
+                                      [list(pt.positions) for pt in m.points],
+                                      [pt.time_from_start.sec + 1e-9 * pt.time_from_start.nanosec for pt in m.points]]), 100)
     node.create_subscription(
         JointState, "/ocra/commanded_joints",
         lambda m: rec["cmd"].append([time.time(), m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec, list(m.position)]), 100)
@@ -150,7 +153,7 @@ def driver(out_path: str) -> None:
                 rec["sent"].append([t_pub, msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec, k, kind, phase])
                 k += 1
             time.sleep(max(0.0, t_start + dur - time.time()))  # the next phase starts when this window ends
-        time.sleep(0.6)
+        time.sleep(1.2)  # the watchdog fires at the end of the stream: its stop arrives
         rec["phases"] = phases
     finally:
         stop_process(node_proc)
@@ -180,14 +183,31 @@ def _in(t, window, margin_lo=0.0, margin_hi=0.0):
     return window[0] + margin_lo <= t <= window[1] + margin_hi
 
 
+def _commands(run):
+    """The one-point trajectories (the commands)."""
+    return [tr for tr in run["traj"] if tr[4] == 1]
+
+
+def _stops(run):
+    """The multi-point trajectories (the watchdog's stops)."""
+    return [tr for tr in run["traj"] if tr[4] > 1]
+
+
+def _skeleton_commands(run):
+    """/ocra/commanded_joints messages of commands built from a skeleton (stamped with it); the
+    others are the stops' last points."""
+    stamps = {round(s[1], 6) for s in run["sent"]}
+    return [c for c in run["cmd"] if round(c[1], 6) in stamps]
+
+
 def test_trajectories_have_joint_names_one_point_and_limits(run, rx200):
-    traj = run["traj"]
+    traj = _commands(run)
     assert len(traj) > 50, f"only {len(traj)} trajectories received"
-    for t, names, q, tfs, n_points in traj:
+    for t, names, q, tfs, n_points, *_ in run["traj"]:
         assert names == list(rx200.joint_names)
-        assert n_points == 1 and tfs == pytest.approx(0.15)
+        assert n_points > 1 or tfs == pytest.approx(0.15)
         assert np.all(np.asarray(q) >= rx200.lower_np - 1e-9) and np.all(np.asarray(q) <= rx200.upper_np + 1e-9)
-    # the optional joint-group command carries the same positions
+    # the optional joint-group command carries the same positions (not the stops)
     assert len(run["group"]) == len(traj)
     assert np.allclose([g[1] for g in run["group"]], [tr[2] for tr in traj])
 
@@ -203,7 +223,7 @@ def test_commands_track_the_stream(run, rx200):
     q_star = joint_motion(rx200, np.arange(n_total) / run["fps"])
     P, Q = fk_skeleton(rx200, q_star)
     err_m, err_deg = [], []
-    for t_recv, stamp, q in run["cmd"]:
+    for t_recv, stamp, q in _skeleton_commands(run):
         s = sent[round(stamp, 6)]
         if s[4] != "track":
             continue
@@ -214,33 +234,48 @@ def test_commands_track_the_stream(run, rx200):
     assert len(err_m) > 0.5 * 4.0 * run["fps"], f"only {len(err_m)} commands in the 4 s tracking phase"
     print(f"\ntracking: EE error median {1e3 * np.median(err_m):.2f} mm, max {1e3 * np.max(err_m):.2f} mm; "
           f"orientation error median {np.median(err_deg):.1f} deg, max {np.max(err_deg):.1f} deg")
-    # the exact loss, warm SLSQP with ftol 1e-6 from the predicted start (measured: 0.3 mm, 0.5 deg)
-    assert np.median(err_m) < 0.002 and np.max(err_m) < 0.03
-    assert np.median(err_deg) < 3.0
+    # The command trails the exact solution by the jerk-limited generator's lag (target velocity
+    # zero: about a joint's stopping distance; command.track_path of this motion at a steady
+    # 30 Hz: 7.8 mm median, 12.8 mm max)
+    assert np.median(err_m) < 0.02 and np.max(err_m) < 0.06
+    assert np.median(err_deg) < 6.0
 
 
 def test_watchdog_stops_output_and_resumes(run):
     pause, resume = run["phases"]["pause"], run["phases"]["resume"]
-    during = [t for t, *_ in run["traj"] if _in(t, pause, WATCHDOG_S + 0.25)]
+    during = [t for t, *_ in _commands(run) if _in(t, pause, WATCHDOG_S + 0.25)]
     assert during == [], f"{len(during)} trajectories while the stream was stopped"
+    stops = [t for t, *_ in _stops(run) if _in(t, pause)]
+    # one stop, when the watchdog fired: watchdog_s after the last skeleton (published one frame before the pause)
+    assert len(stops) == 1 and stops[0] >= pause[0] - 1 / run["fps"] + WATCHDOG_S, (stops, pause)
     assert "watchdog" in run["log"] and "holding" in run["log"]
-    after = [t for t, *_ in run["traj"] if _in(t, resume)]
+    after = [t for t, *_ in _commands(run) if _in(t, resume)]
     assert len(after) > 0.5 * (resume[1] - resume[0] - 3.0) * run["fps"], "output did not resume"
     print(f"\nwatchdog: first command {after[0] - resume[0]:.2f} s after the stream came back (fresh multi-start)")
     assert after[0] - resume[0] < 3.0
 
 
-def test_bad_messages_produce_no_command(run):
+def test_bad_messages_produce_no_command(run, rx200):
     bad_window = run["phases"]["bad"]
     bad_stamps = {round(s[1], 6) for s in run["sent"] if s[3] != "good"}
     good_stamps = {round(s[1], 6) for s in run["sent"] if s[3] == "good"}
-    # every command was built from a good message
-    assert all(round(c[1], 6) in good_stamps and round(c[1], 6) not in bad_stamps for c in run["cmd"])
-    # nothing came out while only bad messages arrived (after the last good one's solve)
-    during = [t for t, *_ in run["traj"] if _in(t, bad_window, 0.2)]
+    # every command was built from a good message; the others are the stops' ends
+    stop_ends = [tr[5][-1] for tr in _stops(run)]
+    for c in run["cmd"]:
+        stamp = round(c[1], 6)
+        assert stamp not in bad_stamps
+        assert stamp in good_stamps or any(np.allclose(c[2], q) for q in stop_ends)
+    # no command came out while only bad messages arrived (after the last good one's solve);
+    # the watchdog's stop did, built from the last command alone: it starts where that command was
+    during = [t for t, *_ in _commands(run) if _in(t, bad_window, 0.2)]
     assert during == []
+    last = [tr for tr in _commands(run) if tr[0] < bad_window[0] + 0.2][-1]
+    stop = [tr for tr in _stops(run) if _in(tr[0], bad_window)]
+    assert len(stop) == 1
+    step = np.abs(np.asarray(stop[0][5][0]) - np.asarray(last[2]))
+    assert np.all(step <= rx200.velocity_np * (0.02 + 1 / FPS) + 1e-9), step  # a step of the motion on, at most
     # interleaved with good ones, the good ones still drive the robot
-    mixed = [c for c in run["cmd"] if _in(c[0], run["phases"]["mixed"], 0.0, 0.3)]
+    mixed = [c for c in _skeleton_commands(run) if _in(c[0], run["phases"]["mixed"], 0.0, 0.3)]
     assert mixed, "no command from the good messages interleaved with bad ones"
     # Only bad ones for 1.2 s tripped the watchdog, so the first good one starts a fresh
     # multi-start (its duration depends on the machine); after it, the good ones drive the robot.
@@ -250,8 +285,31 @@ def test_bad_messages_produce_no_command(run):
     assert "dropped a skeleton message" in run["log"]
 
 
+def test_watchdog_stop_comes_to_rest_within_the_limits(run, rx200):
+    """Each stop: points every brake_sample_s (0.02 s) after the last command, the last at rest
+    (its final step no longer than a deceleration from rest takes), within the joint limits and,
+    by divided differences, the velocity, acceleration and jerk limits."""
+    from ocra_torch.command import motion_report
+
+    stops = _stops(run)
+    starts = [run["phases"][k][0] for k in ("pause", "bad")] + [run["phases"]["mixed"][1]]
+    assert len(stops) == 3, "one stop per stale period: the pause, the bad-only phase, the end of the stream"
+    assert all(start < tr[0] < start + 1.0 for start, tr in zip(starts, stops))
+    for _, _, _, _, n, points, times in stops:
+        q, t = np.asarray(points), np.asarray(times)
+        assert n >= 3 and np.allclose(np.diff(t[:-1]), 0.02, atol=1e-6) and t[0] == pytest.approx(0.02, abs=1e-6)
+        assert np.all(q >= rx200.lower_np - 1e-9) and np.all(q <= rx200.upper_np + 1e-9)
+        rep = motion_report(q, t, rx200.velocity_np, rx200.acceleration_np, rx200.jerk_np, rtol=1e-5)
+        assert (rep.velocity_violations, rep.acceleration_violations, rep.jerk_violations) == (0, 0, 0), rep
+        v_last = np.abs(q[-1] - q[-2]) / (t[-1] - t[-2])
+        assert np.all(v_last <= rx200.acceleration_np * (t[-1] - t[-2]) + 1e-6), v_last  # at rest at the end
+    # the commanded topic reports where each stop ends
+    ends = [c[2] for c in run["cmd"] if round(c[1], 6) not in {round(s[1], 6) for s in run["sent"]}]
+    assert len(ends) == 3 and all(np.allclose(e, tr[5][-1]) for e, tr in zip(ends, stops))
+
+
 def test_end_to_end_latency(run, capsys):
-    lat = np.array([t_recv - stamp for t_recv, stamp, _ in run["cmd"]])
+    lat = np.array([t_recv - stamp for t_recv, stamp, _ in _skeleton_commands(run)])
     solve = np.array([i[6] for i in run["info"] if i[0] == 1.0])
     with capsys.disabled():
         print(

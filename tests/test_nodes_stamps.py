@@ -130,7 +130,8 @@ def driver(out_path: str) -> None:
     rclpy.init()
     node = Node("stamps_test_driver")
     rec = {"traj": [], "cmd": [], "info": [], "sent": []}
-    node.create_subscription(JointTrajectory, "/arm_controller/joint_trajectory", lambda m: rec["traj"].append(time.time()), 100)
+    node.create_subscription(JointTrajectory, "/arm_controller/joint_trajectory",
+                             lambda m: rec["traj"].append([time.time(), len(m.points)]), 100)  # several points: a watchdog stop
     node.create_subscription(
         JointState, "/ocra/commanded_joints",
         lambda m: rec["cmd"].append([time.time(), m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec]), 100)
@@ -214,10 +215,17 @@ def _last_info_before(run, t: float) -> dict:
     return infos[-1]
 
 
+def _skeleton_cmds(run) -> list:
+    """Commanded-joints messages stamped with a skeleton's stamp (the others: the watchdog's stops' ends)."""
+    phase_of = _phase_of_stamp(run)
+    return [c for c in run["cmd"] if round(c[1], 6) in phase_of]
+
+
 def test_no_command_from_a_stale_future_or_aged_skeleton(run):
     phase_of = _phase_of_stamp(run)
     phases = [phase_of.get(round(stamp, 6), "?") for _, stamp in run["cmd"]]
-    assert "?" not in phases, "a command whose stamp matches no skeleton sent"
+    stops = [t for t, n in run["traj"] if n > 1]
+    assert phases.count("?") == len(stops), "a command whose stamp matches no skeleton sent, other than the stops"
     bad = [p for p in phases if p in (*REJECTED, "edge")]
     assert bad == [], f"{len(bad)} commands from rejected skeletons: {sorted(set(bad))}"
     # the limits are not too strict: 0.2 s old and 20 ms ahead are commanded (all of them with the
@@ -231,7 +239,7 @@ def test_rejected_skeletons_do_not_feed_the_watchdog(run):
     """The stale and the future phases last 1.5 s: the watchdog stops the output in each."""
     for phase in REJECTED:
         t0, t1 = run["phases"][phase]
-        during = [t for t in run["traj"] if t0 + WATCHDOG_S + 0.3 <= t <= t1]
+        during = [t for t, n in run["traj"] if n == 1 and t0 + WATCHDOG_S + 0.3 <= t <= t1]
         assert during == [], f"{len(during)} trajectories during the {phase} phase"
     assert len(re.findall(r"watchdog: no valid skeleton", run["log"])) >= 3  # stale, future, stop
     assert "rejected a skeleton stamped" in run["log"]
@@ -269,9 +277,9 @@ def test_no_command_from_a_skeleton_older_than_the_timeout(run):
     sent = [i for _, i in run["info"] if i["sent"] == 1.0]
     assert len(sent) >= 10
     assert max(i["skeleton_age_s"] for i in sent) <= MAX_AGE_S
-    assert len(sent) == len(run["cmd"])  # every command is in the solve info, and vice versa
+    assert len(sent) == len(_skeleton_cmds(run))  # every command is in the solve info, and vice versa
     t_last_pub = max(t for t, _, phase in run["sent"] if phase == "good4")
-    last_cmd = max(t for t, _ in run["cmd"])
+    last_cmd = max(t for t, _ in _skeleton_cmds(run))
     noticed = [float(x) for x in re.findall(r"noticed ([0-9.]+) ms after the deadline", run["log"])]
     assert noticed and min(noticed) >= 0.0
     print(f"\nstream stopped: last command received {1e3 * (last_cmd - t_last_pub):.0f} ms after the last skeleton "

@@ -12,7 +12,8 @@ from ocra_torch.loss.terms import LossConfig
 from ocra_torch.targets.normalize import IDENTITY, NormalizeConfig
 from ocra_torch.loss.objective import fk_targets
 from ocra_torch.offline.retarget import RetargetConfig, retarget_clip
-from ocra_torch.offline.sequence import SequenceConfig, velocity_violations
+from ocra_torch.command.metrics import jerk_violations, velocity_violations
+from ocra_torch.offline.sequence import SequenceConfig
 from ocra_torch.solvers.lbfgs import LbfgsConfig
 
 FAST = LbfgsConfig(num_starts=8, max_iter=120)
@@ -64,15 +65,19 @@ def test_sequence_never_exceeds_velocity_limits_when_the_target_is_too_fast(rx20
     base = Cfg(chunk_frames=25, overlap_frames=5)
     ms = retarget_clip(rx200, fast_t, tgt, LossConfig(), replace(base, mode="multistart"))
     seq = retarget_clip(rx200, fast_t, tgt, LossConfig(), base)
-    rt = retarget_clip(rx200, fast_t, tgt, LossConfig(), replace(base, sequence=SequenceConfig(timing="retime")))
+    rt = retarget_clip(rx200, fast_t, tgt, LossConfig(), replace(base, sequence=SequenceConfig(timing="retime", retime_jerk=True)))
     assert ms.velocity_violations > 10
     assert seq.velocity_violations == 0
     assert np.mean(seq.trajectory.loss) > np.mean(ms.trajectory.loss)  # it cannot follow: it lags
     cont = ~rx200.bounded.numpy()
     assert not velocity_violations(seq.trajectory.q_rad, fast_t, rx200.velocity_np, cont).any()
-    assert rt.velocity_violations == 0
+    assert rt.velocity_violations == 0 and rt.acceleration_violations == 0
+    assert not jerk_violations(rt.trajectory.q_rad, rt.trajectory.t_s, rx200.jerk_np, cont).any()  # the jerk pass
     assert rt.extra["time_stretch"] > 1.5
-    assert np.mean(rt.trajectory.loss) <= 1.05 * np.mean(ms.trajectory.loss) + 1e-9
+    # the retimed poses themselves (no jerk pass) are the per-frame optimum's, within the limits
+    poses = retarget_clip(rx200, fast_t, tgt, LossConfig(), replace(base, sequence=SequenceConfig(timing="retime")))
+    assert poses.velocity_violations == 0 and poses.acceleration_violations == 0
+    assert np.mean(poses.trajectory.loss) <= 1.05 * np.mean(ms.trajectory.loss) + 1e-9
 
 
 def test_chunk_size_does_not_change_a_sequence(rx200):
@@ -150,12 +155,11 @@ def test_multistart_sweeps_carry_solutions_along_the_clip(rx200):
 
 @pytest.mark.parametrize("robot", ["ur5", "panda"])
 def test_sequence_mode_holds_still_on_a_still_target(robot):
-    """A constant target (no noise, no filter): sequence mode with the candidates carried between
-    frames (``SequenceConfig(carry=True)``) does not move the robot. Without it one frame's
-    multi-start can miss the branch the others had, and the path leaves it in a jump that the
-    velocity limit turns into a trip: 2.9 m of gripper travel on the ur5 and 1.2 m on the panda in
-    10 s (the default still does: carry is off by default, docs/offline.md)."""
-    from ocra_torch.offline.sequence import SequenceConfig
+    """A constant target (no noise, no filter): the default sequence mode does not move the robot.
+    Its candidates are branch tracks (solvers.tracks): a branch found at one keyframe is carried
+    through every frame between, so the path never has to leave it in a jump (with candidates of
+    independent per-frame multi-starts it did: 2.9 m of gripper travel on the ur5 and 1.2 m on
+    the panda in 10 s, where one frame's multi-start missed the branch the others had)."""
     from ocra_torch.robots import load_robot
 
     if not native.available():  # 300 frames x 8 starts on the torch L-BFGS: minutes, not seconds
@@ -168,7 +172,7 @@ def test_sequence_mode_holds_still_on_a_still_target(robot):
     e = s + [0.03, 0.0, -0.27]
     h = e + [0.24, 0.0, -0.05]
     frames = HumanFrames.from_arrays(np.tile(s, (T, 1)), np.tile(e, (T, 1)), np.tile(h, (T, 1)), np.tile([0, 0, 0, 1.0], (T, 1)))
-    r = retarget_clip(model, t, frames, rc.loss, RetargetConfig(filter=None, sequence=SequenceConfig(carry=True)))
+    r = retarget_clip(model, t, frames, rc.loss, RetargetConfig(filter=None))
     p_ee = model.fk(torch.as_tensor(r.trajectory.q_rad)).p_root_chain[:, -1].numpy()
     travel_m = float(np.linalg.norm(np.diff(p_ee, axis=0), axis=1).sum())
     assert travel_m < 1e-3, travel_m

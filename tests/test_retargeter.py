@@ -1,4 +1,4 @@
-"""Stream Retargeter: multi-start then warm, bad frames, lost streams, rate limits, limits."""
+"""Stream Retargeter: multi-start then warm, bad frames, lost streams, the jerk-limited command, limits."""
 
 import numpy as np
 import pytest
@@ -6,6 +6,7 @@ import torch
 
 from ocra_torch import native
 from ocra_torch.bench import smooth_stream
+from ocra_torch.command import JerkLimitConfig, motion_report
 from ocra_torch.targets.human import HumanFrames
 from ocra_torch.loss.objective import fk_targets
 from ocra_torch.retargeter import Retargeter, RetargeterConfig
@@ -33,7 +34,7 @@ def _run(rt, targets, t0=0.0, fps=30.0):
 def test_first_multistart_then_warm_and_tracks(rx200, stream, warm_solver):
     model, cfg = rx200
     q_true, targets = stream
-    rt = Retargeter(model, cfg.loss, RetargeterConfig(warm_solver=warm_solver, max_speed_scale=None))
+    rt = Retargeter(model, cfg.loss, RetargeterConfig(warm_solver=warm_solver, command=None))
     res = _run(rt, targets)
     assert all(r.ok for r in res)
     assert res[0].mode == "multistart" and all(r.mode == "warm" for r in res[1:])
@@ -105,28 +106,113 @@ def test_lost_stream_triggers_multistart_again(rx200, stream):
     assert rt.solve(targets[4], 0.8).mode == "multistart"
 
 
-def test_per_step_velocity_limit(rx200, stream):
-    model, cfg = rx200
-    q_true, targets = stream
-    scale, fps = 0.05, 30.0
-    rt = Retargeter(model, cfg.loss, RetargeterConfig(max_speed_scale=scale), q_initial_rad=model.home_q().numpy())
-    res = _run(rt, targets, fps=fps)
-    cmds = np.array([r.q_rad for r in res])
-    step_max = scale * model.velocity_np / fps
-    prev = np.vstack([model.home_q_np(), cmds[:-1]])
-    assert np.all(np.abs(cmds - prev) <= step_max + 1e-12)
-    assert any(r.rate_limited for r in res)
-    # The unclipped solution is still reported, and it differs where the limit acted.
-    assert any(not np.allclose(r.q_solution_rad, r.q_rad) for r in res if r.rate_limited)
+def _limits_report(model, q_rad, t_s):
+    return motion_report(q_rad, t_s, model.velocity_np, model.acceleration_np, model.jerk_np, rtol=1e-6)
 
 
-def test_no_rate_limit_when_disabled(rx200, stream):
+def _assert_feasible(model, q_rad, t_s):
+    """Zero velocity, acceleration and jerk violations by divided differences; joint limits held."""
+    rep = _limits_report(model, q_rad, t_s)
+    assert (rep.velocity_violations, rep.acceleration_violations, rep.jerk_violations) == (0, 0, 0), rep
+    ok = np.isfinite(q_rad).all(axis=1)
+    assert np.all(q_rad[ok] >= model.lower_np - 1e-12) and np.all(q_rad[ok] <= model.upper_np + 1e-12)
+    return rep
+
+
+@pytest.mark.parametrize("warm_solver", ["slsqp", "lbfgs"])
+def test_commands_keep_the_motion_limits(rx200, stream, warm_solver):
+    """From rest at home, on a stream faster than the robot (the exact solutions break the
+    velocity limit): the commands, with home before them, keep the velocity, acceleration and
+    jerk limits by divided differences; ``rate_limited`` says where the command is not the solution."""
     model, cfg = rx200
     _, targets = stream
-    rt = Retargeter(model, cfg.loss, RetargeterConfig(max_speed_scale=None), q_initial_rad=model.home_q().numpy())
-    r = rt.solve(targets[0], 0.0)
-    assert not r.rate_limited
-    np.testing.assert_array_equal(r.q_rad, r.q_solution_rad)
+    fps = 30.0
+    t = np.arange(-1, len(targets)) / fps
+    exact = _run(Retargeter(model, cfg.loss, RetargeterConfig(warm_solver=warm_solver, command=None),
+                            q_initial_rad=model.home_q_np()), targets)  # fmt: skip
+    q_exact = np.vstack([model.home_q_np(), [r.q_rad for r in exact]])
+    assert _limits_report(model, q_exact, t).velocity_violations > 0  # the stream is too fast to follow exactly
+    res = _run(Retargeter(model, cfg.loss, RetargeterConfig(warm_solver=warm_solver), q_initial_rad=model.home_q_np()), targets)
+    assert all(r.ok for r in res)
+    _assert_feasible(model, np.vstack([model.home_q_np(), [r.q_rad for r in res]]), t)
+    assert any(r.rate_limited for r in res)
+    for r in res:
+        assert r.rate_limited == (not np.array_equal(r.q_rad, r.q_solution_rad))
+
+
+def test_the_command_catches_up_on_a_still_target(rx200, stream):
+    """Held still, the target is reached: the command becomes the solution (not limited), at rest."""
+    model, cfg = rx200
+    _, targets = stream
+    rt = Retargeter(model, cfg.loss, RetargeterConfig(filter=None), q_initial_rad=model.home_q_np())
+    res = [rt.solve(targets[10], k / 30) for k in range(90)]
+    assert res[0].rate_limited and not res[-1].rate_limited
+    np.testing.assert_array_equal(res[-1].q_rad, res[-1].q_solution_rad)
+    assert rt.command_at_rest
+
+
+def test_no_motion_limits_when_disabled(rx200, stream):
+    """``command=None``: every command is the solution itself, however fast."""
+    model, cfg = rx200
+    _, targets = stream
+    rt = Retargeter(model, cfg.loss, RetargeterConfig(command=None), q_initial_rad=model.home_q().numpy())
+    for r in _run(rt, targets[:10]):
+        assert not r.rate_limited
+        np.testing.assert_array_equal(r.q_rad, r.q_solution_rad)
+
+
+def test_a_lost_stream_brakes_and_goes_on_without_a_jump(rx200, stream):
+    """A gap longer than stale_after_s: the command brakes over the gap (within its limits) and the
+    new stream goes on from there: the commands on both sides, at their times, keep every limit."""
+    model, cfg = rx200
+    _, targets = stream
+    rt = Retargeter(model, cfg.loss, RetargeterConfig(stale_after_s=0.3, filter=None), q_initial_rad=model.home_q_np())
+    times = np.concatenate([np.arange(15) / 30, 1.2 + np.arange(15) / 30])  # 0.7 s without frames
+    res = [rt.solve(targets[k], float(t)) for k, t in enumerate(times)]
+    assert [r.mode for r in res].count("multistart") == 2 and res[15].mode == "multistart"
+    q = np.array([r.q_rad for r in res])
+    _assert_feasible(model, np.vstack([model.home_q_np(), q]), np.concatenate([[-1 / 30], times]))
+    assert not np.allclose(q[15], res[15].q_solution_rad)  # no jump to the new solution
+
+
+def test_brake_stops_the_command_within_its_limits(rx200, stream):
+    """Retargeter.brake: from the moving command, sampled at dt, it ends at rest, keeps every limit
+    (with the commands before it), and the next frame goes on from where it stopped."""
+    model, cfg = rx200
+    _, targets = stream
+    rt = Retargeter(model, cfg.loss, RetargeterConfig(filter=None), q_initial_rad=model.home_q_np())
+    res = _run(rt, targets[:20])
+    assert not rt.command_at_rest
+    t_b, q_b = rt.brake(1 / 30)
+    assert len(t_b) > 2 and rt.command_at_rest
+    np.testing.assert_array_equal(q_b[0], res[-1].q_rad)
+    q = np.vstack([model.home_q_np(), [r.q_rad for r in res], q_b[1:]])
+    t = np.concatenate([np.arange(-1, 20) / 30, 19 / 30 + t_b[1:]])
+    _assert_feasible(model, q, t)
+    nxt = rt.solve(targets[20], float(t[-1] + 1 / 30))
+    assert np.max(np.abs(nxt.q_rad - q_b[-1])) <= np.max(model.acceleration_np) * (1 / 30) ** 2  # starts from rest
+    assert not rt.command_at_rest  # moving again
+    fresh = Retargeter(model, cfg.loss)
+    assert fresh.brake()[1].shape == (0, model.dof)  # no command yet: nothing to stop
+
+
+def test_the_torch_path_keeps_the_limits(rx200, stream, monkeypatch):
+    """Without the native kernel (``OCRA_NATIVE=0``: the torch L-BFGS and loss), the same command generator."""
+    from ocra_torch.loss.objective import ocra_loss
+
+    model, cfg = rx200
+    _, targets = stream
+    monkeypatch.setattr(native, "available", lambda: False)
+    rt = Retargeter(model, cfg.loss, RetargeterConfig(filter=None), q_initial_rad=model.home_q_np())
+    assert rt._native is None and not rt._fused
+    res = _run(rt, targets[:12])
+    assert all(r.ok for r in res) and any(r.rate_limited for r in res)
+    _assert_feasible(model, np.vstack([model.home_q_np(), [r.q_rad for r in res]]), np.arange(-1, 12) / 30)
+    m64 = model.to(dtype=torch.float64)
+    for k, r in enumerate(res):
+        with torch.no_grad():
+            f = ocra_loss(m64, torch.from_numpy(r.q_rad), targets[k].to(dtype=torch.float64), cfg.loss)
+        assert r.loss == pytest.approx(float(f.total), rel=1e-9, abs=1e-12)
 
 
 @pytest.mark.parametrize("warm_solver", ["slsqp", "lbfgs"])
@@ -139,7 +225,7 @@ def test_solver_exception_is_reported_not_raised(rx200, stream, monkeypatch, war
     def boom(*a, **k):
         raise RuntimeError("solver exploded")
 
-    # the native warm path is WarmLbfgs.step (solve, rate limit and terms in one kernel call)
+    # the native warm path is WarmLbfgs.step (solve and terms in one kernel call)
     method = "step" if warm_solver == "lbfgs" and rt._fused else "solve"
     monkeypatch.setattr(rt._slsqp if warm_solver == "slsqp" else rt._warm_lbfgs, method, boom)
     r = rt.solve(targets[1], 1 / 30)
@@ -148,7 +234,7 @@ def test_solver_exception_is_reported_not_raised(rx200, stream, monkeypatch, war
     monkeypatch.undo()
     if warm_solver == "lbfgs":  # a non-finite loss is not a command
         q_nan = np.full(model.dof, np.nan)
-        nan = (WarmStepResult(q_nan, q_nan, float("nan"), False, 1, False, (float("nan"),) * 5) if rt._fused
+        nan = (WarmStepResult(q_nan, float("nan"), False, 1, (float("nan"),) * 5) if rt._fused
                else WarmResult(q_nan, float("nan"), False, 1, "torch"))  # fmt: skip
         monkeypatch.setattr(rt._warm_lbfgs, method, lambda *a, **k: nan)
         r = rt.solve(targets[1], 1 / 30)
@@ -161,8 +247,10 @@ def test_config_validation():
         RetargeterConfig(warm_solver="adam")
     with pytest.raises(ValueError, match="warm_solver"):
         RetargeterConfig(warm_solver="auto")
-    with pytest.raises(ValueError, match="max_speed_scale"):
-        RetargeterConfig(max_speed_scale=0.0)
+    with pytest.raises(ValueError, match="jerk_scale"):
+        RetargeterConfig(command=JerkLimitConfig(jerk_scale=0.0))
+    with pytest.raises(ValueError, match="default_dt_s"):
+        RetargeterConfig(default_dt_s=0.0)
 
 
 def test_rejects_batched_frames(rx200, stream):
@@ -196,7 +284,7 @@ def test_predicted_warm_start_moves_on_at_the_last_velocity(rx200, stream, warm_
     model, cfg = rx200
     q_true, targets = stream
     for mode in ("predict", "previous"):
-        rt = Retargeter(model, cfg.loss, RetargeterConfig(warm_solver=warm_solver, warm_start=mode, max_speed_scale=None, filter=None))
+        rt = Retargeter(model, cfg.loss, RetargeterConfig(warm_solver=warm_solver, warm_start=mode, command=None, filter=None))
         solver = rt._slsqp if warm_solver == "slsqp" else rt._warm_lbfgs
         name = "step" if warm_solver == "lbfgs" and rt._fused else "solve"  # the method the Retargeter calls
         starts, inner = [], getattr(solver, name)
@@ -210,7 +298,7 @@ def test_predicted_warm_start_moves_on_at_the_last_velocity(rx200, stream, warm_
         for i, (k, ratio) in enumerate([(2, 1.0), (3, 2.0), (4, 0.5)], start=1):
             want = sol[k - 1] + ratio * (sol[k - 1] - sol[k - 2]) if mode == "predict" else sol[k - 1]
             np.testing.assert_allclose(starts[i], np.clip(want, model.lower_np, model.upper_np), atol=1e-12)
-        rc = RetargeterConfig(warm_solver=warm_solver, warm_start=mode, max_speed_scale=None, filter=None)
+        rc = RetargeterConfig(warm_solver=warm_solver, warm_start=mode, command=None, filter=None)
         ee = [r.ee_error_m for r in _run(Retargeter(model, cfg.loss, rc), targets)]
         assert np.median(ee) < 2e-3, (mode, np.median(ee))
 
@@ -250,3 +338,50 @@ def test_a_still_arm_gives_a_still_robot(rx200):
         travel[name] = float(np.linalg.norm(np.diff(p_ee[30:], axis=0), axis=1).sum())  # after the first second
     assert travel["filtered"] <= 0.02 * (T - 30) / 300, travel
     assert travel["raw"] > 20 * travel["filtered"], travel
+
+
+@pytest.mark.parametrize("robot", ["rx200", "panda"])
+def test_a_shared_clip_live_keeps_the_limits_and_cuts_the_jerk(robot, shared_dir):
+    """A shared motion clip (a person calling, 5.7 s at 30 Hz) through the default Retargeter: zero
+    velocity, acceleration and jerk violations by divided differences and the joint limits held,
+    where the old per-step velocity clip of the same solutions broke the acceleration limit; jerk
+    RMS at least 10x lower than that clip's."""
+    from dataclasses import replace
+
+    from ocra_torch.bench.live_frame import per_step_clip  # the Retargeter's rule before the generator
+    from ocra_torch.offline.inputs import load_clip
+    from ocra_torch.offline.retarget import RetargetConfig, prepare_targets
+
+    path = shared_dir / "motion" / "dataset-1_call_normal_001.bvh"
+    if not path.is_file():
+        pytest.skip(f"shared motion clip not found: {path}")
+    model, cfg = load_robot(robot, dtype=torch.float64)
+    clip = load_clip(path)
+    targets, _ = prepare_targets(model, clip.frames, replace(RetargetConfig(), filter=None), clip.t_s)  # the Retargeter filters
+    rt = Retargeter(model, cfg.loss)
+    res = [rt.solve(targets[k], float(t)) for k, t in enumerate(clip.t_s)]
+    assert all(r.ok for r in res), [r.reason for r in res if not r.ok][:3]
+    q_cmd = np.array([r.q_rad for r in res])
+    new = _assert_feasible(model, q_cmd, clip.t_s)
+    old = _limits_report(model, per_step_clip(np.array([r.q_solution_rad for r in res]), clip.t_s, model), clip.t_s)
+    print(f"\n{robot}: jerk RMS {new.jerk_rms:.1f} rad/s^3 (per-step clip: {old.jerk_rms:.0f}, "
+          f"{old.acceleration_violations} acceleration violations)")
+    assert old.acceleration_violations > 0
+    assert new.jerk_rms * 10 <= old.jerk_rms
+
+
+def test_withdraw_puts_the_command_back(rx200, stream):
+    """A command the caller did not send is withdrawn: the next command continues from the one
+    before it, exactly as if the withdrawn frame had not been solved."""
+    model, cfg = rx200
+    _, targets = stream
+    a = Retargeter(model, cfg.loss, RetargeterConfig(filter=None, warm_start="previous"), q_initial_rad=model.home_q_np())
+    b = Retargeter(model, cfg.loss, RetargeterConfig(filter=None, warm_start="previous"), q_initial_rad=model.home_q_np())
+    for k in range(8):
+        ra, rb = a.solve(targets[k], k / 30), b.solve(targets[k], k / 30)
+    a.solve(targets[8], 8 / 30)
+    a.withdraw()  # frame 8's command was not sent
+    a.withdraw()  # once only: a second call changes nothing
+    ra, rb = a.solve(targets[9], 9 / 30), b.solve(targets[9], 9 / 30)
+    assert not np.array_equal(rb.q_rad, rb.q_solution_rad)  # moving: the command state matters
+    np.testing.assert_allclose(ra.q_rad, rb.q_rad, atol=1e-6)

@@ -3,9 +3,10 @@ one process and without ROS.
 
 Per frame: the tracker (``ocra_torch.tracking.ArmTracker``, the ROS camera node's own logic)
 gives the arm; once TRACKING it is mirrored/normalised to the robot (``TargetMaker``) and
-solved by the stream ``Retargeter`` (reach filter, joint limits, velocity limit); the
-``LiveLogger`` (``ocra_torch.viz.recording``) draws the human chain, the commanded robot with
-its meshes, the loss terms, the solve time and the gripper. The ``synthetic`` source is the
+solved by the stream ``Retargeter`` (reach filter, joint limits, the jerk-limited command:
+velocity, acceleration and jerk limits; an arm lost for longer than ``stale_after_s`` brings
+the command to rest over the gap); the ``LiveLogger`` (``ocra_torch.viz.recording``) draws the
+human chain, the commanded robot with its meshes, the loss terms, the solve time and the gripper. The ``synthetic`` source is the
 built-in demo motion, with the gripper toggling every 2 s.
 """
 

@@ -15,7 +15,8 @@ microsecond or more per operation); here one call evaluates any number of config
 
 Modules: ``layout`` (the array layouts, mirroring ``csrc/ocra.h``), ``loader`` (finding
 and loading the library), ``objective`` (one robot and loss: evaluate, lbfgs, sweep, the
-one-configuration evaluators), ``peak`` (the CPU's peak rate), ``chunks`` (work over threads).
+one-configuration evaluators, the branch tracks), ``viterbi`` (the branch choice of sequence
+mode), ``peak`` (the CPU's peak rate), ``chunks`` (work over threads).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from .layout import TARGET_FIELDS, TARGET_SIZE, TARGET_SLICES, TERM_FIELDS, lbfg
 from .loader import available, error, kernel_path, library
 from .objective import NativeObjective, SingleEval, WarmStep, objective_for
 from .peak import peak_rate
+from .viterbi import viterbi
 
 __all__ = [
     "TARGET_FIELDS",
@@ -42,4 +44,5 @@ __all__ = [
     "peak_rate",
     "target_array",
     "target_vector",
+    "viterbi",
 ]

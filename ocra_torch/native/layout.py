@@ -27,8 +27,11 @@ ROBOT_INT_HEADER = ("nf", "nth", "dof", "m", "identity", "has_cee", "reference")
 ROBOT_FLOAT_HEADER = ("alpha", "beta", "gamma", "k", "p")  # RDP_*
 LBFGS_INTS = ("max_iter", "history", "check_every", "n_restarts")  # LIP_*
 LBFGS_FLOATS = ("c1", "backtrack", "ftol_rel", "ftol_abs", "gtol", "initial_step", "restart_progress")  # LDP_*
-# the live warm step's outputs (WARM_*): the loss at the solution, then the loss and terms at the command
+# the live warm step's outputs (WARM_*): the loss at the solver's solution, then the loss and terms at
+# that solution clipped into the limits
 WARM_FIELDS = ("f_solution", "loss", *TERM_FIELDS)
+# the branch choice's weights (VIT_*): offline.sequence.SequenceConfig's of the same names
+VITERBI_WEIGHTS = ("w_speed", "w_violation", "w_time")
 
 
 def kernel_layout() -> tuple[int, ...]:
@@ -36,7 +39,7 @@ def kernel_layout() -> tuple[int, ...]:
     starts = tuple(TARGET_SLICES[name].start for name in ("p_shoulder_m", "p_elbow_m", "p_hand_m", "quat_hand_xyzw"))
     return (
         TARGET_SIZE, *starts, len(TERM_FIELDS), len(ROBOT_INT_HEADER), len(ROBOT_FLOAT_HEADER), len(LBFGS_INTS), len(LBFGS_FLOATS),
-        len(WARM_FIELDS),
+        len(WARM_FIELDS), len(VITERBI_WEIGHTS),
     )  # fmt: skip
 
 

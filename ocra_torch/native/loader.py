@@ -22,7 +22,7 @@ MODULE = __name__.rpartition(".")[0] + "._kernel"
 _REBUILD = "reinstall with a C compiler (gcc) present: pip install -e . (scripts/dev.sh does it)"
 
 _LOCK = threading.Lock()
-_LAYOUT_ROOM = 256  # ints for ocra_layout's answer; today's layout is kernel_layout(), 11 ints
+_LAYOUT_ROOM = 256  # ints for ocra_layout's answer; today's layout is kernel_layout(), 12 ints
 _LIB: ctypes.CDLL | None = None
 _ERROR: str | None = None
 
@@ -37,9 +37,12 @@ _SIGNATURES = {
     "ocra_eval": (None, [_vp, _c_int, _dptr, _dptr, _c_int, _dptr, _dptr, _dptr]),
     "ocra_eval_mt": (_c_int, [_vp, _c_int, _dptr, _dptr, _c_int, _dptr, _dptr, _dptr, _c_int]),
     "ocra_lbfgs": (None, [_vp, _c_int, _c_int, _dptr, _dptr, _dptr, _iptr, _dptr, _c_int, _iptr, _dptr, _iptr]),
-    "ocra_warm_step": (None, [_vp, _dptr, _dptr, ctypes.c_double, _dptr, _dptr, ctypes.c_double, _iptr, _dptr, _dptr, _dptr,
-                              _dptr, _iptr]),
+    "ocra_warm_step": (None, [_vp, _dptr, _dptr, ctypes.c_double, _dptr, _iptr, _dptr, _dptr, _dptr, _iptr]),
     "ocra_sweep": (_c_int, [_vp, _c_int, _c_int, _c_int, _dptr, _dptr, _dptr, _iptr, _dptr]),
+    "ocra_track": (_c_int, [_vp, _c_int, _c_int, _c_int, _c_int, _iptr, _dptr, _dptr, _dptr, _dptr, _c_int, _iptr, _c_int,
+                            ctypes.c_double, _iptr, _dptr, _iptr, _dptr]),
+    "ocra_viterbi": (_c_int, [_c_int, _c_int, _c_int, _dptr, _dptr, _dptr, _dptr, _iptr, _dptr, _c_int, _dptr, ctypes.c_double,
+                              _iptr]),
     "ocra_peak_scalar": (None, [_c_int, _c_int, _dptr]),
     "ocra_peak_simd": (None, [_c_int, _c_int, _dptr]),
 }

@@ -102,13 +102,28 @@ class NativeObjective:
         self._lib.ocra_eval_mt(self._robot, N, dptr(q), dptr(tgt), stride, dptr(f), dptr(g), dptr(t), n_threads)
         return (f, g, t[:, :3]) if terms else (f, g)
 
+    def loss_terms(self, q: np.ndarray, tgt: np.ndarray, threads: int | None = None) -> np.ndarray:
+        """``q`` ``(N, dof)``, ``tgt`` ``(N, TARGET_SIZE)`` -> ``(N, 1 + len(TERM_FIELDS))``: the loss, then
+        ``TERM_FIELDS`` (eps_s, eps_o, eps_ee and the EE-to-hand distance in m)."""
+        q = _f64(q).reshape(-1, self.dof)
+        tgt = _f64(tgt)
+        N = q.shape[0]
+        out = np.empty((N, 1 + len(TERM_FIELDS)))
+        f, g = np.empty(N), np.empty((N, self.dof))
+        t = np.empty((N, len(TERM_FIELDS)))
+        n_threads = max(1, min(threads or torch.get_num_threads(), N // _MIN_PER_THREAD))
+        self._lib.ocra_eval_mt(self._robot, N, dptr(q), dptr(tgt), 0 if tgt.ndim == 1 else TARGET_SIZE, dptr(f), dptr(g), dptr(t),
+                               n_threads)  # fmt: skip
+        out[:, 0], out[:, 1:] = f, t
+        return out
+
     def single(self) -> "SingleEval":
         """A one-configuration evaluator with preallocated buffers (the SLSQP path)."""
         return SingleEval(self)
 
-    def warm_step(self, cfg, lower: np.ndarray, upper: np.ndarray, v_max: np.ndarray) -> "WarmStep":
-        """The live warm step (one-start L-BFGS, clip, rate limit, terms) with preallocated buffers."""
-        return WarmStep(self, cfg, lower, upper, v_max)
+    def warm_step(self, cfg, lower: np.ndarray, upper: np.ndarray) -> "WarmStep":
+        """The live warm step (one-start L-BFGS, clip, terms) with preallocated buffers."""
+        return WarmStep(self, cfg, lower, upper)
 
     def lbfgs(
         self, tgt: np.ndarray, z0: np.ndarray, restart_at: list[int], z_restarts: np.ndarray | None, cfg, threads: int | None = None
@@ -164,6 +179,34 @@ class NativeObjective:
         return improved_per_pass
 
 
+    def track(
+        self, tgt: np.ndarray, z: np.ndarray, f: np.ndarray, jobs: np.ndarray, z_pool: np.ndarray, warm_cfg, seed_cfg,
+        reseed: int, dup_tol: float, cursors: np.ndarray,
+    ) -> int:  # fmt: skip
+        """Branch tracks along a sequence, in place (``ocra_track`` in csrc/lbfgs.c): ``z`` (T, C, K, dof)
+        sine variables and losses ``f`` (T, C, K); each job ``(first, last, column)`` of ``jobs``
+        (J, 3) follows the K solved seeds of row ``first`` of its column to row ``last``, every frame
+        warm-started from the one before (``warm_cfg``); up to ``reseed`` lanes per job and frame that
+        duplicate another start afresh from the random starts ``z_pool`` (P, dof), each job in turn
+        from its own entry of ``cursors`` (J,) int32, advanced in place (``seed_cfg``). The jobs must
+        not write the same rows of one column. Returns the number of lanes started afresh."""
+        tgt = _f64(tgt)
+        T, C, K, n = z.shape
+        if not (z.flags.c_contiguous and z.dtype == np.float64 and f.shape == (T, C, K) and f.flags.c_contiguous):
+            raise ValueError("track: z (T, C, K, dof) and f (T, C, K) must be C-contiguous float64 arrays")
+        jobs = np.ascontiguousarray(jobs, dtype=np.int32).reshape(-1, 3)
+        if not (cursors.dtype == np.int32 and cursors.shape == (len(jobs),) and cursors.flags.c_contiguous):
+            raise ValueError(f"track: cursors must be a C-contiguous int32 array of shape ({len(jobs)},)")
+        pool = _f64(z_pool).reshape(-1, n)
+        ipw, dpw = lbfgs_params(warm_cfg)
+        ips, dps = lbfgs_params(seed_cfg)
+        fresh = self._lib.ocra_track(self._robot, T, C, K, len(jobs), iptr(jobs), dptr(tgt), dptr(z), dptr(f), dptr(pool), len(pool),
+                                     iptr(cursors), int(reseed), float(dup_tol), iptr(ipw), dptr(dpw), iptr(ips), dptr(dps))  # fmt: skip
+        if fresh < 0:
+            raise ValueError(f"ocra_track: a job outside the {T} frames / {C} columns, or {K} lanes > the kernel's MAXK (64)")
+        return int(fresh)
+
+
 class SingleEval:
     """``loss_and_grad(q)`` and ``terms(q)`` for one configuration against one target, buffers
     preallocated."""
@@ -204,34 +247,28 @@ class SingleEval:
 class WarmStep:
     """The live frame's warm step in one kernel call (``ocra_warm_step``), buffers preallocated:
     L-BFGS in the sine variables from one start against one target, no restarts; the solution
-    clipped into the limits; the command rate-limited from the last one; the command's terms."""
+    clipped into the limits; its loss terms."""
 
-    def __init__(self, obj: NativeObjective, cfg, lower: np.ndarray, upper: np.ndarray, v_max: np.ndarray) -> None:
+    def __init__(self, obj: NativeObjective, cfg, lower: np.ndarray, upper: np.ndarray) -> None:
         self._lib = obj._lib
         self._robot = obj._robot
         self.dof = n = obj.dof
         self._ip, self._dp = lbfgs_params(cfg)
-        self._lim = np.ascontiguousarray(np.concatenate([lower, upper, v_max]), dtype=np.float64)
+        self._lim = np.ascontiguousarray(np.concatenate([lower, upper]), dtype=np.float64)
         self._t = np.zeros(TARGET_SIZE)
-        self._q0, self._last = np.zeros(n), np.zeros(n)
-        self._q, self._cmd = np.zeros(n), np.zeros(n)
+        self._q0, self._q = np.zeros(n), np.zeros(n)
         self._out = np.zeros(len(WARM_FIELDS))
-        self._info = np.zeros(2, dtype=np.int32)
-        self._p = {k: dptr(getattr(self, k)) for k in ("_t", "_lim", "_q0", "_last", "_q", "_cmd", "_out", "_dp")}
+        self._info = np.zeros(1, dtype=np.int32)
+        self._p = {k: dptr(getattr(self, k)) for k in ("_t", "_lim", "_q0", "_q", "_out", "_dp")}
         self._pip, self._pinfo = iptr(self._ip), iptr(self._info)
 
-    def run(self, tgt, q0, margin: float, max_iter: int, q_last=None, dt_s: float = -1.0):
-        """``tgt`` (TARGET_SIZE,), start ``q0`` (dof,); with ``q_last`` and ``dt_s >= 0`` the command
-        moves at most ``dt_s * v_max`` from ``q_last``. Returns ``(q, cmd, out (WARM_FIELDS), iterations,
-        rate_limited)``; ``q`` and ``cmd`` are fresh arrays."""
+    def run(self, tgt, q0, margin: float, max_iter: int):
+        """``tgt`` (TARGET_SIZE,), start ``q0`` (dof,). Returns ``(q, out (WARM_FIELDS), iterations)``;
+        ``q`` is a fresh array."""
         p = self._p
         self._t[:] = tgt
         self._q0[:] = q0
         self._ip[_MAX_ITER] = max_iter
-        last = None
-        if q_last is not None:
-            self._last[:] = q_last
-            last = p["_last"]
-        self._lib.ocra_warm_step(self._robot, p["_t"], p["_lim"], margin, p["_q0"], last, dt_s, self._pip, p["_dp"], p["_q"],
-                                 p["_cmd"], p["_out"], self._pinfo)  # fmt: skip
-        return self._q.copy(), self._cmd.copy(), self._out, int(self._info[0]), bool(self._info[1])
+        self._lib.ocra_warm_step(self._robot, p["_t"], p["_lim"], margin, p["_q0"], self._pip, p["_dp"], p["_q"], p["_out"],
+                                 self._pinfo)  # fmt: skip
+        return self._q.copy(), self._out, int(self._info[0])

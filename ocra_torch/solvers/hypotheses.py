@@ -12,8 +12,8 @@ does), and one slot (the worst, or one that fell into the branch of another or o
 solution) is re-seeded at a random configuration within the limits, so new branches keep being
 found. :meth:`HypothesisSearch.update` says when a hypothesis has been better than the warm
 solution by ``margin_abs + margin_rel * loss`` for ``hold_frames`` frames in a row: the stream
-then moves to it (the :class:`~ocra_torch.retargeter.Retargeter` swaps the two; its rate limit
-moves the command there within the joint velocity limits, never in a jump).
+then moves to it (the :class:`~ocra_torch.retargeter.Retargeter` swaps the two; its jerk-limited command
+generator moves the command there within the joint limits, never in a jump).
 """
 
 from __future__ import annotations

@@ -38,15 +38,13 @@ class WarmResult:
 
 @dataclass(frozen=True)
 class WarmStepResult:
-    """:meth:`WarmLbfgs.step`: the solution, the rate-limited command and the command's terms."""
+    """:meth:`WarmLbfgs.step`: the solution and its loss terms."""
 
     q_rad: np.ndarray  # (dof,) the solution, within the joint limits
-    cmd_rad: np.ndarray  # (dof,) the command: the solution moved at most dt * v_max from the last one
     loss: float  # at the solution
     accepted: bool  # finite loss and solution
     iterations: int
-    rate_limited: bool  # the command differs from the solution
-    cmd_terms: tuple[float, float, float, float, float]  # (L, eps_s, eps_o, eps_ee, EE-to-hand m) at the command
+    terms: tuple[float, float, float, float, float]  # (L, eps_s, eps_o, eps_ee, EE-to-hand m) at q_rad
 
 
 class WarmLbfgs:
@@ -54,9 +52,7 @@ class WarmLbfgs:
 
     def __init__(
         self, model: RobotModel, loss: LossConfig = LossConfig(), cfg: LbfgsConfig = WARM_LBFGS, cold_max_iter: int = 200,
-        v_max: np.ndarray | None = None,
     ) -> None:
-        """``v_max``: the per-joint speed limit of :meth:`step` (default the URDF's velocities)."""
         self.model = model
         self.loss_cfg = loss
         self.cfg = replace(cfg, num_starts=1, restart_every=0)
@@ -66,8 +62,7 @@ class WarmLbfgs:
         self.backend = resolve_backend(cfg, model.to(dtype=torch.float64, device="cpu"))
         if self.backend == "native":
             m64 = model.to(dtype=torch.float64, device="cpu")
-            v = m64.velocity_np if v_max is None else np.asarray(v_max, dtype=np.float64)
-            self._kernel = native.objective_for(m64, loss).warm_step(self.cfg, m64.lower_np, m64.upper_np, v)
+            self._kernel = native.objective_for(m64, loss).warm_step(self.cfg, m64.lower_np, m64.upper_np)
 
     def solve(self, target: HumanFrames, q0_rad, warm: bool = True, packed: np.ndarray | None = None) -> WarmResult:
         """Solve one frame (batch shape ``()``) from ``q0_rad`` (clipped into the limits);
@@ -82,20 +77,16 @@ class WarmLbfgs:
             q = res.q_rad[0].detach().to("cpu", torch.float64).numpy()
             f = float(res.terms.total[0])
             return WarmResult(q, f, math.isfinite(f) and bool(np.isfinite(q).all()), res.iterations, self.backend)
-        q, _, out, it, _ = self._kernel.run(target.packed() if packed is None else packed, q0_rad, START_MARGIN, max_iter)
+        q, out, it = self._kernel.run(target.packed() if packed is None else packed, q0_rad, START_MARGIN, max_iter)
         f = float(out[0])
         return WarmResult(q, f, math.isfinite(f) and bool(np.isfinite(q).all()), it, "native")
 
-    def step(self, packed: np.ndarray, q0_rad, q_last_rad=None, dt_s: float | None = None) -> WarmStepResult:
+    def step(self, packed: np.ndarray, q0_rad) -> WarmStepResult:
         """The live frame in one kernel call (native backend only): the warm solve of the frame
-        ``packed`` (``HumanFrames.packed()``, one frame) from ``q0_rad``, then the command, the
-        solution moved at most ``dt_s * v_max`` from ``q_last_rad`` (either None: no limit), and
-        its loss terms."""
+        ``packed`` (``HumanFrames.packed()``, one frame) from ``q0_rad``, and the loss terms of
+        the solution."""
         if self.backend != "native":
             raise RuntimeError("WarmLbfgs.step needs the native kernel; use solve() (the torch backend)")
-        no_limit = q_last_rad is None or dt_s is None
-        q, cmd, out, it, limited = self._kernel.run(
-            packed, q0_rad, START_MARGIN, self.cfg.max_iter, None if no_limit else q_last_rad, -1.0 if no_limit else dt_s
-        )
-        f, *terms = out.tolist()  # WARM_FIELDS: the loss at the solution, then the command's terms
-        return WarmStepResult(q, cmd, f, math.isfinite(f) and math.isfinite(float(q.sum())), it, limited, tuple(terms))
+        q, out, it = self._kernel.run(packed, q0_rad, START_MARGIN, self.cfg.max_iter)
+        f, *terms = out.tolist()  # WARM_FIELDS: the loss at the solver's solution, then the clipped solution's terms
+        return WarmStepResult(q, f, math.isfinite(f) and math.isfinite(float(q.sum())), it, tuple(terms))

@@ -67,16 +67,22 @@
 #define LDP_RESTART_PROGRESS 6
 #define LDP_SIZE 7
 
-/* ---- the live warm step (ocra_warm_step): lim = lo[dof], hi[dof], vmax[dof]; out[WARM_SIZE] */
-#define WARM_F 0          /* loss at the solution */
-#define WARM_LOSS 1       /* loss at the command */
-#define WARM_TERMS 2      /* the command's terms, TERMS_SIZE doubles (TERM_*) */
+/* ---- the live warm step (ocra_warm_step): lim = lo[dof], hi[dof]; out[WARM_SIZE] */
+#define WARM_F 0          /* loss at the solver's solution */
+#define WARM_LOSS 1       /* loss at that solution clipped into the limits (the one returned) */
+#define WARM_TERMS 2      /* its terms, TERMS_SIZE doubles (TERM_*) */
 #define WARM_SIZE (WARM_TERMS + TERMS_SIZE)
 
+/* ---- the branch choice's weights (ocra_viterbi): w[VIT_SIZE] */
+#define VIT_W_SPEED 0     /* per mean squared (speed / limit) */
+#define VIT_W_VIOLATION 1 /* per unit of (speed / limit - 1) of the fastest joint */
+#define VIT_W_TIME 2      /* retime: per second of added time */
+#define VIT_SIZE 3
+
 /* ocra_layout fills this many ints: TGT_SIZE, TGT_SHOULDER, TGT_ELBOW, TGT_HAND, TGT_QUAT,
-   TERMS_SIZE, RIP_HEADER, RDP_HEADER, LIP_SIZE, LDP_SIZE, WARM_SIZE (the Python mirror compares
-   them at load) */
-#define LAYOUT_SIZE 11
+   TERMS_SIZE, RIP_HEADER, RDP_HEADER, LIP_SIZE, LDP_SIZE, WARM_SIZE, VIT_SIZE (the Python mirror
+   compares them at load) */
+#define LAYOUT_SIZE 12
 
 typedef struct {
     int nf, nth, dof, m, identity, has_cee, reference;

@@ -9,7 +9,7 @@ OCRA_API int ocra_robot_size(void) { return (int)sizeof(Robot); }
 /* The layout constants of ocra.h, for the Python mirror to check (LAYOUT_SIZE ints). */
 OCRA_API void ocra_layout(int* out) {
     const int v[LAYOUT_SIZE] = {TGT_SIZE, TGT_SHOULDER, TGT_ELBOW, TGT_HAND, TGT_QUAT, TERMS_SIZE,
-                                RIP_HEADER, RDP_HEADER, LIP_SIZE, LDP_SIZE, WARM_SIZE};
+                                RIP_HEADER, RDP_HEADER, LIP_SIZE, LDP_SIZE, WARM_SIZE, VIT_SIZE};
     memcpy(out, v, sizeof(v));
 }
 
