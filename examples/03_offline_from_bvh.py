@@ -74,8 +74,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  EE error          median {num(summary['ee_error_median_m'], '.1f', 1e3)} mm, "
           f"p95 {num(summary['ee_error_p95_m'], '.1f', 1e3)} mm")
     print(f"  velocity          {summary['velocity_violations']} steps above a URDF joint-velocity limit")
+    print(f"  acceleration      {summary['acceleration_violations']} frames above a joint-acceleration limit")
     if "time_stretch" in summary:
         print(f"  time stretch      {summary['time_stretch']:.2f}x (the robot's clock against the clip's)")
+    if "lag_s" in summary:
+        print(f"  lag               {summary['lag_s']:.2f} s behind the chosen poses (the robot is slower than the person)")
     print(f"  solve             {summary['solve_time_s']:.2f} s ({num(summary['frames_per_s'], '.0f')} frames/s)")
     folder = Path(args.out) / name
     for kind, rel in sorted(summary["files"].items()):

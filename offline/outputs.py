@@ -4,6 +4,9 @@ Per input, in its own folder ``OUT/<name>/``: ``<name>.npz`` and ``<name>.csv`` 
 trajectory, :mod:`ocra_torch.io.trajectory`), optionally ``<name>.rrd`` (rerun recording of the
 human chain and the robot), ``<name>.png`` (joint angles and loss terms over time) and
 ``<name>_joint_states/`` (rosbag2 of sensor_msgs/JointState), and last ``<name>.summary.json``.
+The recording and the plot cost more than the solve of a short clip: by default
+(:class:`OutputConfig` ``None``) they are written for a run of one input and skipped in a batch
+of several (:meth:`OutputConfig.resolved`).
 
 Every file is written atomically (temporary file, then rename), and the summary, which
 lists the other files with the input's fingerprint and the settings, is written after all
@@ -12,7 +15,7 @@ next run redoes exactly the inputs without a valid summary.
 
 Each folder belongs to one input: its manifest ``OUT/<name>/ocra_input.json`` (written when
 the folder is claimed, before anything else) holds the input's resolved path, size, mtime
-and, once read, its content hash. :func:`assign_folders` picks every input's folder by it:
+and, once read, its content hash. :func:`plan_folder` picks every input's folder by it:
 the folder that names this input, else a fresh ``<stem>``, ``<stem>_2``, ... that no other
 input owns; a folder that belongs to another input (or to nothing this project wrote) is
 never written into.
@@ -25,7 +28,8 @@ import json
 import math
 import os
 import re
-from dataclasses import asdict, dataclass
+import time
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -41,11 +45,30 @@ MANIFEST_VERSION = 1
 @dataclass(frozen=True)
 class OutputConfig:
     csv: bool = True
-    rrd: bool = True  # needs the viz extra (rerun-sdk)
-    plot: bool = True  # needs the viz extra (matplotlib)
+    # The views: None (auto) writes them for a run of one input and skips them in a batch of
+    # several, where they would cost more than the solves (resolved(); docs/offline.md).
+    rrd: bool | None = None  # needs the viz extra (rerun-sdk)
+    plot: bool | None = None  # needs the viz extra (matplotlib)
     bag: bool = False  # rosbag2 of sensor_msgs/JointState (needs the ros extra: rosbags)
     bag_storage: str = "mcap"  # mcap or sqlite3
     bag_topic: str = "/joint_states"
+
+    def resolved(self, n_inputs: int) -> OutputConfig:
+        """These outputs for a run of ``n_inputs`` inputs: an auto (None) ``rrd`` / ``plot`` is on
+        for a single input and off for more."""
+        single = n_inputs <= 1
+        return replace(self, rrd=single if self.rrd is None else self.rrd, plot=single if self.plot is None else self.plot)
+
+    def kinds(self) -> frozenset[str]:
+        """The files these outputs write, by their key in a summary's ``files`` (auto counts as off)."""
+        on = {"csv": self.csv, "png": self.plot, "rrd": self.rrd, "bag": self.bag}
+        return frozenset({"npz", *(k for k, v in on.items() if v)})
+
+
+# OutputConfig fields that only say which files to write: not part of the settings digest, so a
+# run asking for fewer files skips an input that has more, and one asking for more redoes it
+# (is_complete).
+OUTPUT_SWITCHES = ("csv", "rrd", "plot", "bag")
 
 
 def fingerprint(path: str | Path) -> dict:
@@ -235,9 +258,10 @@ def summary_path(out_dir: Path, name: str) -> Path:
     return out_dir / name / f"{name}.summary.json"
 
 
-def is_complete(out_dir: Path, name: str, fp: dict, digest: str) -> bool:
+def is_complete(out_dir: Path, name: str, fp: dict, digest: str, kinds=frozenset()) -> bool:
     """True when a previous run left a summary for this very input and these settings,
-    and every file it lists is still there."""
+    every file it lists is still there, and it lists every kind of file in ``kinds``
+    (``OutputConfig.kinds()``: a file asked for now that the earlier run did not write)."""
     sp = summary_path(out_dir, name)
     try:
         s = json.loads(sp.read_text())
@@ -245,7 +269,8 @@ def is_complete(out_dir: Path, name: str, fp: dict, digest: str) -> bool:
         return False
     if s.get("version") != SUMMARY_VERSION or s.get("input_fingerprint") != fp or s.get("settings_digest") != digest:
         return False
-    return all((sp.parent / f).exists() for f in s.get("files", {}).values())
+    files = s.get("files", {})
+    return isinstance(files, dict) and set(kinds) <= set(files) and all((sp.parent / f).exists() for f in files.values())
 
 
 def _finite(x: float) -> float | None:
@@ -267,6 +292,7 @@ def clip_summary(result, clip, robot_name: str, mode: str) -> dict:
         "unreachable_frames": result.unreachable_frames,
         "velocity_violations": result.velocity_violations,
         "velocity_clipped_frames": result.velocity_clipped_frames,
+        "acceleration_violations": result.acceleration_violations,
         "duration_s": float(clip.t_s[-1] - clip.t_s[0]) if len(clip.t_s) else 0.0,
         "solve_time_s": result.solve_time_s,
         "frames_per_s": _finite(result.frames_per_s),
@@ -281,32 +307,43 @@ def clip_summary(result, clip, robot_name: str, mode: str) -> dict:
 
 
 def write_outputs(out_dir: Path, name: str, model, clip, result, cfg: OutputConfig, summary: dict) -> dict:
-    """Write every output of one input; the summary JSON last. Returns the summary."""
+    """Write every output of one input; the summary JSON last. Returns the summary, with the
+    seconds each file took under ``write_time_s``. An auto (None) ``rrd`` / ``plot`` is off
+    here: :meth:`OutputConfig.resolved` decides it for a run."""
     folder = out_dir / name
     folder.mkdir(parents=True, exist_ok=True)
     tr = result.trajectory
-    files = {"npz": write_npz(tr, folder / f"{name}.npz")}
+    files: dict[str, Path] = {}
+    took: dict[str, float] = {}
+
+    def timed(kind: str, write) -> None:
+        t0 = time.perf_counter()
+        files[kind] = write()
+        took[kind] = time.perf_counter() - t0
+
+    timed("npz", lambda: write_npz(tr, folder / f"{name}.npz"))
     if cfg.csv:
-        files["csv"] = write_csv(tr, folder / f"{name}.csv")
+        timed("csv", lambda: write_csv(tr, folder / f"{name}.csv"))
     if cfg.plot:
         from ..viz.plot import write_plot
 
-        files["png"] = write_plot(tr, folder / f"{name}.png")
+        timed("png", lambda: write_plot(tr, folder / f"{name}.png"))
     if cfg.rrd:
         from ..viz.recording import write_rrd
 
         terms = {c: getattr(tr, c) for c in ("loss", "eps_s", "eps_o", "eps_ee", "ee_error_m")}
         extra = None if clip.gripper_open is None else {"gripper_open": np.asarray(clip.gripper_open, dtype=np.float64)}
-        files["rrd"] = write_rrd(
+        timed("rrd", lambda: write_rrd(
             folder / f"{name}.rrd", model, tr.t_s, tr.q_rad, human=result.targets, terms=terms, extra_scalars=extra
-        )
+        ))  # fmt: skip
     if cfg.bag:
         from .bag import write_joint_state_bag
 
-        files["bag"] = write_joint_state_bag(
+        timed("bag", lambda: write_joint_state_bag(
             folder / f"{name}_joint_states", tr.t_s, tr.joint_names, tr.q_rad, tr.valid, cfg.bag_topic, cfg.bag_storage
-        )
-    summary = dict(summary, files={k: os.path.relpath(p, folder) for k, p in files.items()}, version=SUMMARY_VERSION)
+        ))  # fmt: skip
+    summary = dict(summary, files={k: os.path.relpath(p, folder) for k, p in files.items()}, version=SUMMARY_VERSION,
+                   write_time_s=took)  # fmt: skip
     text = json.dumps(summary, indent=2, sort_keys=True)
     atomic_write_text(summary_path(out_dir, name), text)
     return summary

@@ -7,6 +7,13 @@ processes, or on a Ray cluster (``ray_address``; every worker must see the same 
 folder, e.g. a shared file system). An input whose outputs are complete for the same
 content and settings is skipped; a failing input is reported and the others go on.
 
+Per-input overhead: a worker process builds the robot model once and reuses it for every
+input it is given (``_model``); the complete inputs are found on the driver before any worker
+starts, and only as many workers start as there are inputs to do. The rerun recording and the
+PNG plot, each dearer than the solve of a short clip, are written for a single input and
+skipped in a batch unless asked for (``OutputConfig.resolved``). Each input's stage times
+(``TaskResult.timings_s``) sum to the run's time table (:func:`format_timings`).
+
 Before any solve the output folder is created and probed for writing, the device is
 checked, and every input gets its own folder (:func:`~.outputs.plan_folder`: a folder that
 belongs to another input is never written). A clip without a single usable frame fails.
@@ -24,7 +31,7 @@ import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field, replace
-from multiprocessing import get_context
+import multiprocessing
 from pathlib import Path
 
 import torch
@@ -34,6 +41,7 @@ from ..config import from_dict, load_yaml
 from ..device import check_device
 from .inputs import VIDEO_SUFFIXES, InputConfig, MotionClip, input_kind, load_clip
 from .outputs import (
+    OUTPUT_SWITCHES,
     OutputConfig,
     check_folder,
     claim_folder,
@@ -126,8 +134,9 @@ class Task:
     path: str
     name: str
     out_dir: str
-    cfg: OfflineConfig
+    cfg: OfflineConfig  # its outputs resolved for the run (OutputConfig.resolved)
     adopt: bool = False  # the folder is this input's by an older run's summary or a moved input (outputs.plan_folder)
+    fingerprint: dict | None = None  # the input's, when the driver took it already (skip check); else taken here
 
 
 @dataclass
@@ -139,25 +148,41 @@ class TaskResult:
     error: str = ""
     frames: int = 0
     traceback: str = ""  # with debug only
+    # seconds per stage: model (only where this input built the worker's robot model), read,
+    # solve (normalise, filter, solve), evaluate (loss terms, checks), write (every file), total
+    timings_s: dict = field(default_factory=dict)
+    pid: int = 0  # the process that ran it
 
 
+STAGES = ("model", "read", "solve", "evaluate", "write")
+
+
+# One robot model (and its robot config) per process and robot settings, reused by every input
+# the process retargets: a worker builds it for its first input only.
 _MODELS: dict = {}
 
 
-def _model(cfg: OfflineConfig):
+def _model(cfg: OfflineConfig) -> tuple:
+    """``(model, robot config, seconds it took to build, or None when it was built before)``.
+    Everything robot-level is done here once: the model's arm proportions (normalisation)."""
     key = (cfg.robot, cfg.urdf, cfg.ee_link, cfg.tool_axes, cfg.device, cfg.dtype)
-    if key not in _MODELS:
-        from ..robots import load_robot
+    if key in _MODELS:
+        return (*_MODELS[key], None)
+    from ..robots import load_robot
 
-        dtype = {"float64": torch.float64, "float32": torch.float32}[cfg.dtype]
-        _MODELS[key] = load_robot(
-            None if cfg.urdf else cfg.robot, urdf=cfg.urdf, ee_link=cfg.ee_link, tool_axes=cfg.tool_axes, dtype=dtype,
-            device=cfg.device,
-        )
-    return _MODELS[key]
+    t0 = time.perf_counter()
+    dtype = {"float64": torch.float64, "float32": torch.float32}[cfg.dtype]
+    model, rcfg = load_robot(
+        None if cfg.urdf else cfg.robot, urdf=cfg.urdf, ee_link=cfg.ee_link, tool_axes=cfg.tool_axes, dtype=dtype,
+        device=cfg.device,
+    )
+    model.proportions()  # measured once per model (FK at reference poses), then kept by it
+    _MODELS[key] = (model, rcfg)
+    return model, rcfg, time.perf_counter() - t0
 
 
 def _settings(cfg: OfflineConfig) -> dict:
+    """The settings a summary records (the outputs as resolved for the run)."""
     from .. import __version__
 
     d = asdict(cfg)
@@ -165,6 +190,14 @@ def _settings(cfg: OfflineConfig) -> dict:
         d.pop(k)
     d["version"] = __version__
     return d
+
+
+def _digest(cfg: OfflineConfig) -> str:
+    """The settings digest: every setting of the solution, not which files are written
+    (outputs.OUTPUT_SWITCHES: is_complete checks those against the files)."""
+    d = _settings(cfg)
+    d["outputs"] = {k: v for k, v in d["outputs"].items() if k not in OUTPUT_SWITCHES}
+    return settings_digest(d)
 
 
 def check_usable(clip: MotionClip) -> None:
@@ -185,37 +218,74 @@ def _failure(task: Task, exc: BaseException, debug: bool) -> TaskResult:
     return TaskResult(task.path, task.name, "failed", error=f"{type(exc).__name__}: {text}", traceback=tb)
 
 
+def _skip_if_complete(task: Task) -> tuple[TaskResult | None, dict, str]:
+    """``(a 'skipped' result or None, the input's fingerprint, the settings digest)``: the
+    input's outputs are complete for its content and these settings (and not ``force``).
+    Raises what the folder checks raise (a folder of another input)."""
+    cfg = task.cfg
+    out_dir = Path(task.out_dir)
+    folder = out_dir / task.name
+    check_folder(folder, task.path, task.adopt)  # never touch another input's folder
+    remove_stale_temps(folder)  # left by a killed writer of this input
+    fp = task.fingerprint or fingerprint(task.path)
+    digest = _digest(cfg)
+    if not cfg.force and is_complete(out_dir, task.name, fp, digest, cfg.outputs.kinds()):
+        claim_folder(folder, task.path, fp, task.adopt)
+        return TaskResult(task.path, task.name, "skipped", pid=os.getpid()), fp, digest
+    return None, fp, digest
+
+
 def run_task(task: Task, progress=lambda n: None) -> TaskResult:
     """Read, retarget and write one input. Never raises: failures come back as results."""
     cfg = task.cfg
     out_dir = Path(task.out_dir)
     folder = out_dir / task.name
+    t_start = time.perf_counter()
+    took: dict[str, float] = {}
     try:
-        check_folder(folder, task.path, task.adopt)  # never touch another input's folder
-        remove_stale_temps(folder)  # left by a killed writer of this input
-        fp = fingerprint(task.path)
-        digest = settings_digest(_settings(cfg))
-        if not cfg.force and is_complete(out_dir, task.name, fp, digest):
-            claim_folder(folder, task.path, fp, task.adopt)
-            return TaskResult(task.path, task.name, "skipped")
-        model, rcfg = _model(cfg)
+        skipped, fp, digest = _skip_if_complete(task)
+        if skipped is not None:
+            return skipped
+        model, rcfg, built_s = _model(cfg)
+        if built_s is not None:
+            took["model"] = built_s
         loss = rcfg.loss if cfg.loss_kind is None else replace(rcfg.loss, kind=cfg.loss_kind)
+        t0 = time.perf_counter()
         clip = load_clip(task.path, cfg.input)
         check_usable(clip)
+        t1 = time.perf_counter()
         result = retarget_clip(model, clip.t_s, clip.frames, loss, cfg.retarget, progress)
+        t2 = time.perf_counter()
+        took.update(read=t1 - t0, solve=result.solve_time_s, evaluate=max(t2 - t1 - result.solve_time_s, 0.0))
         if not result.trajectory.valid.any():
             raise NoUsableFrames(f"{task.path}: no frame could be solved ({clip.n_frames} frames); nothing written")
         summary = clip_summary(result, clip, model.name, cfg.retarget.mode)
         summary.update(input_fingerprint=fp, settings_digest=digest, settings=_settings(cfg))
         claim_folder(folder, task.path, fp, task.adopt)
         summary = write_outputs(out_dir, task.name, model, clip, result, cfg.outputs, summary)
-        return TaskResult(task.path, task.name, "done", summary, frames=summary["frames"])
+        took["write"] = time.perf_counter() - t2
+        took["total"] = time.perf_counter() - t_start
+        return TaskResult(task.path, task.name, "done", summary, frames=summary["frames"], timings_s=took, pid=os.getpid())
     except Exception as exc:  # whatever an input does, the run goes on
-        return _failure(task, exc, cfg.debug)
+        r = _failure(task, exc, cfg.debug)
+        r.timings_s, r.pid = dict(took, total=time.perf_counter() - t_start), os.getpid()
+        return r
 
 
 def _init_worker(threads: int) -> None:
     torch.set_num_threads(threads)
+
+
+def _pool_context():
+    """How ``jobs`` workers start: forked from a fork server that imported this module (torch,
+    the solvers) once, so a worker is ready in milliseconds instead of the seconds a fresh
+    Python takes to import them (``spawn``, the fallback where there is no fork server). The
+    server only imports, never computes: it holds no thread pool that a fork could break."""
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload([__name__])
+    return ctx
 
 
 def _run_local(tasks: list[Task], cfg: OfflineConfig, bar) -> list[TaskResult]:
@@ -228,9 +298,10 @@ def _run_local(tasks: list[Task], cfg: OfflineConfig, bar) -> list[TaskResult]:
                 bar.update(0)
             results.append(r)
         return results
-    threads = cfg.threads_per_job or max(1, (os.cpu_count() or 1) // cfg.jobs)
+    workers = min(cfg.jobs, len(tasks))  # each worker costs a Python with torch and a robot model
+    threads = cfg.threads_per_job or max(1, (os.cpu_count() or 1) // workers)
     results = []
-    with ProcessPoolExecutor(cfg.jobs, mp_context=get_context("spawn"), initializer=_init_worker, initargs=(threads,)) as ex:
+    with ProcessPoolExecutor(workers, mp_context=_pool_context(), initializer=_init_worker, initargs=(threads,)) as ex:
         futures = {ex.submit(run_task, t): t for t in tasks}
         for f in as_completed(futures):
             try:
@@ -276,6 +347,26 @@ def _run_ray(tasks: list[Task], cfg: OfflineConfig, bar) -> list[TaskResult]:
     finally:
         if started:
             ray.shutdown()
+
+
+def format_timings(results: list[TaskResult], wall_s: float, workers: int | None = 1) -> str:
+    """Where the run's time went: each stage's seconds summed over the inputs (over every
+    worker with ``jobs`` > 1), and the solve's share of the run's wall time times its
+    ``workers`` (None: not known, a Ray cluster; no share)."""
+    total = {k: sum(r.timings_s.get(k, 0.0) for r in results) for k in STAGES}
+    files: dict[str, float] = {}
+    for r in results:
+        for k, v in r.summary.get("write_time_s", {}).items():
+            files[k] = files.get(k, 0.0) + v
+    parts = [f"{k} {total[k]:.2f}" for k in STAGES if k != "write" and (total[k] or k == "solve")]
+    write = f"write {total['write']:.2f}"
+    if files:
+        write += " (" + ", ".join(f"{k} {v:.2f}" for k, v in sorted(files.items(), key=lambda kv: -kv[1])) + ")"
+    share = ""
+    if wall_s > 0 and workers:
+        of = f"{workers} workers x " if workers > 1 else ""
+        share = f"; solve {100 * total['solve'] / (wall_s * workers):.0f} % of the run's {of}{wall_s:.1f} s"
+    return f"time by stage, s summed over inputs: {', '.join(parts)}, {write}{share}"
 
 
 def format_table(results: list[TaskResult]) -> str:
@@ -347,11 +438,26 @@ def _write_run_summary(out: Path, run: dict, table: str, footer: str) -> None:
         raise ValueError(f"{out}: the run summary could not be written ({exc.strerror or exc}); the table above is the run's") from None
 
 
+def _views_note(cfg: OutputConfig, resolved: OutputConfig, n_inputs: int) -> str:
+    """A line saying which views an auto setting left out of this batch, or ''."""
+    skipped = [flag for flag, auto, on in (("--rrd", cfg.rrd is None, resolved.rrd), ("--plot", cfg.plot is None, resolved.plot))
+               if auto and not on]  # fmt: skip
+    if not skipped:
+        return ""
+    what = {"--rrd": "rerun recordings", "--plot": "plots"}
+    return (f"no {' or '.join(what[f] for f in skipped)} for a batch of {n_inputs} inputs (they cost more than a short "
+            f"clip's solve): {' / '.join(skipped)} writes them")
+
+
 def run_batch(specs: list[str], out_dir: str | Path, cfg: OfflineConfig = OfflineConfig(), echo=print,
               show_progress: bool = True) -> list[TaskResult]:
-    """Retarget every input; writes ``OUT/run_summary.json`` and ``.md``. Returns all results."""
+    """Retarget every input; writes ``OUT/run_summary.json`` and ``.md``. Returns all results.
+
+    The outputs are resolved for the number of inputs (:meth:`OutputConfig.resolved`); inputs
+    whose outputs are complete are skipped here, before any worker starts."""
     from tqdm import tqdm
 
+    t0 = time.perf_counter()
     out = Path(out_dir)
     paths = expand_inputs(specs)
     if not paths:
@@ -361,10 +467,23 @@ def run_batch(specs: list[str], out_dir: str | Path, cfg: OfflineConfig = Offlin
     if not cfg.ray_address:  # a cluster's workers may have devices this machine lacks
         check_device(cfg.device)
     check_out_dir(out)
+    asked = cfg.outputs
+    cfg = replace(cfg, outputs=asked.resolved(len(paths)))
     tasks = plan_tasks(paths, out, cfg)
-    t0 = time.perf_counter()
+    results, todo = [], []
+    for t in tasks:  # complete inputs need no worker
+        try:
+            skipped, fp, _ = _skip_if_complete(t)
+        except Exception as exc:  # a folder of another input, an unreadable input: the task reports it
+            results.append(_failure(t, exc, cfg.debug))
+            continue
+        if skipped is not None:
+            results.append(skipped)
+        else:
+            todo.append(replace(t, fingerprint=fp))
     with tqdm(unit="frame", desc="ocra retarget", disable=not show_progress, dynamic_ncols=True) as bar:
-        results = _run_ray(tasks, cfg, bar) if cfg.ray_address else _run_local(tasks, cfg, bar)
+        if todo:
+            results += _run_ray(todo, cfg, bar) if cfg.ray_address else _run_local(todo, cfg, bar)
     wall = time.perf_counter() - t0
     order = {t.path: k for k, t in enumerate(tasks)}
     results.sort(key=lambda r: order[r.path])
@@ -374,13 +493,18 @@ def run_batch(specs: list[str], out_dir: str | Path, cfg: OfflineConfig = Offlin
     footer = f"{n['done']} done, {n['skipped']} skipped (complete), {n['failed']} failed; {frames} frames in {wall:.1f} s"
     if frames:
         footer += f" ({frames / wall:.1f} frames/s)"
+    workers = None if cfg.ray_address else min(cfg.jobs, len(todo))  # the processes that ran the inputs
+    notes = [format_timings(results, wall, workers), _views_note(asked, cfg.outputs, len(paths))] if n["done"] else []
+    notes = [line for line in notes if line]
     run = {"wall_time_s": wall, "frames": frames, "counts": n, "results": [asdict(r) for r in results]}
     echo(table)
     echo(footer)
+    for line in notes:
+        echo(line)
     for r in results:
         if r.status == "failed":
             echo(f"FAILED {r.path}: {r.error}")
             if r.traceback:
                 echo(r.traceback.rstrip())
-    _write_run_summary(out, run, table, footer)
+    _write_run_summary(out, run, table, "\n".join([footer, *notes]))
     return results

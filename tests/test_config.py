@@ -276,7 +276,7 @@ def test_offline_config_yaml_value_errors_name_the_key(tmp_path):
     with pytest.raises(ValueError, match=r"retarget\.multistart: num_starts"):
         load_offline_config(p)
     p.write_text("outputs: {rrd: maybe}\n")
-    with pytest.raises(ConfigError, match=r"outputs\.rrd: expected bool, got str 'maybe'"):
+    with pytest.raises(ConfigError, match=r"outputs\.rrd: expected bool or None, got str 'maybe'"):
         load_offline_config(p)
 
 

@@ -225,7 +225,7 @@ def bvh_header(path: Path) -> tuple[int, float]:
 def test_03_offline_from_bvh(tmp_path):
     if not BVH.is_file():
         pytest.skip(f"shared motion clip not found: {BVH} (../shared/motion beside the repository)")
-    n_frames, dt_s = bvh_header(BVH)
+    n_frames, _ = bvh_header(BVH)
     # retime: the sequence mode at the robot's own pace (fast); every output file is written.
     out = must_succeed(run_example("03_offline_from_bvh.py", BVH, "--out", tmp_path, "--timing", "retime"))
 
@@ -246,9 +246,9 @@ def test_03_offline_from_bvh(tmp_path):
     assert names == joints
     assert q.shape == (n_frames, len(joints)) and valid.all() and np.isfinite(q).all()
     assert_within_limits(q, lower, upper)
-    # Retimed: the clock only stretches (never faster than the clip) and the robot keeps to
-    # its URDF joint velocities on that clock.
-    assert np.all(np.diff(t) >= dt_s * (1 - 1e-6))
+    # Retimed: the time-optimal clock of the poses, from the clip's first frame time, and the
+    # robot keeps to its URDF joint velocities on that clock.
+    assert t[0] == 0.0 and np.all(np.diff(t) > 0)
     assert_velocity_limited(q, t, v_max)
     ee_median_mm = float(re.search(r"EE error +median ([\d.]+) mm", out).group(1))
     assert ee_median_mm == pytest.approx(1e3 * np.median(ee_m), abs=0.051)

@@ -23,7 +23,6 @@ QUICK = textwrap.dedent(
     retarget:
       chunk_frames: 32
       multistart: {num_starts: 4, max_iter: 40}
-      sequence: {refine_iters: 10}
     """
 )
 MOTION_CLIP = Path(__file__).resolve().parents[2] / "shared" / "motion" / "dataset-1_byebye_active_001.bvh"
@@ -193,7 +192,7 @@ def test_full_disk_fails_the_input_with_no_space_left_and_the_batch_goes_on(tmp_
     a, b = clip(tmp_path / "a.csv"), clip(tmp_path / "b.csv")
     mnt = tmp_path / "small"
     mnt.mkdir()
-    cmd = f"mount -t tmpfs -o size=360k ocra-test-full {mnt} && {_cli(f'{a} {b} --out {mnt}/out --config {quick} --quiet')}; " \
+    cmd = f"mount -t tmpfs -o size=360k ocra-test-full {mnt} && {_cli(f'{a} {b} --out {mnt}/out --config {quick} --quiet --rrd --plot')}; " \
           f"echo rc=$?; ls -a {mnt}/out {mnt}/out/*"
     p = subprocess.run(["unshare", "-m", "sh", "-c", cmd], capture_output=True, text=True, timeout=600)
     text = p.stdout + p.stderr

@@ -36,7 +36,6 @@ def peak_rss_kb(tmp_path, frames: int) -> int:
     cfg = d / "tiny.yaml"
     cfg.write_text(
         "retarget:\n  multistart: {num_starts: 8, max_iter: 2, restart_every: 0}\n"
-        "  sequence: {refine_iters: 1, w_hinge: [1.0]}\n"
     )
     drv = d / "driver.py"
     drv.write_text(DRIVER)

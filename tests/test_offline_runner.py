@@ -23,7 +23,6 @@ QUICK = textwrap.dedent(
     retarget:
       chunk_frames: 32
       multistart: {num_starts: 4, max_iter: 40}
-      sequence: {refine_iters: 10}
     """
 )
 
@@ -59,7 +58,7 @@ def test_expand_inputs_walks_folders_and_globs(dataset):
 def test_cli_run_outputs_failures_and_resume(dataset, tmp_path, capsys):
     d, cfg = dataset
     out = tmp_path / "out"
-    rc = main(["retarget", str(d), "--out", str(out), "--config", str(cfg), "--quiet", "--bag"])
+    rc = main(["retarget", str(d), "--out", str(out), "--config", str(cfg), "--quiet", "--bag", "--rrd", "--plot"])
     text = capsys.readouterr().out
     assert rc == 1  # broken.csv failed, the others went on
     assert "FAILED" in text and "broken.csv" in text and "header lacks column(s)" in text
@@ -76,7 +75,7 @@ def test_cli_run_outputs_failures_and_resume(dataset, tmp_path, capsys):
     assert "a.csv" in (out / "run_summary.md").read_text()
 
     # A second run with the same settings skips the complete inputs and still reports the broken one.
-    same = replace(load_offline_config(cfg), outputs=OutputConfig(bag=True))
+    same = replace(load_offline_config(cfg), outputs=OutputConfig(bag=True, rrd=True, plot=True))
     quiet = dict(echo=lambda *a: None, show_progress=False)
     results = run_batch([str(d)], out, same, **quiet)
     assert [r.status for r in results] == ["skipped", "failed", "skipped"]
@@ -86,8 +85,9 @@ def test_cli_run_outputs_failures_and_resume(dataset, tmp_path, capsys):
     results = run_batch([str(d)], out, same, **quiet)
     assert [r.status for r in results] == ["done", "failed", "done"]
     assert json.loads((out / "b" / "b.summary.json").read_text())["frames"] == 24
-    # ... and other settings redo everything.
-    results = run_batch([str(d)], out, load_offline_config(cfg), **quiet)
+    # ... and other settings redo everything (fewer files do not: tests/test_offline_overhead.py).
+    other = replace(same, retarget=replace(same.retarget, chunk_frames=16))
+    results = run_batch([str(d)], out, other, **quiet)
     assert [r.status for r in results] == ["done", "failed", "done"]
 
 

@@ -214,6 +214,13 @@ def cmd_retarget(args: argparse.Namespace) -> int:
         r = replace(r, mode=args.mode)
     if args.timing:
         r = replace(r, sequence=replace(r.sequence, timing=args.timing))
+    if args.retime_pace or args.retime_jerk:
+        r = replace(r, sequence=replace(r.sequence, retime_pace=r.sequence.retime_pace or args.retime_pace,
+                                        retime_jerk=r.sequence.retime_jerk or args.retime_jerk))  # fmt: skip
+    scales = {f"{k}_scale": getattr(args, f"{k}_scale") for k in ("velocity", "acceleration", "jerk")}
+    scales = {k: v for k, v in scales.items() if v is not None}
+    if scales:
+        r = replace(r, sequence=replace(r.sequence, command=replace(r.sequence.command, **scales)))
     if args.chunk is not None:
         r = replace(r, chunk_frames=args.chunk)
     if args.starts is not None:
@@ -228,10 +235,10 @@ def cmd_retarget(args: argparse.Namespace) -> int:
     if args.units is not None:
         inp = replace(inp, units=args.units)
     outs = cfg.outputs
-    if args.no_rrd:
-        outs = replace(outs, rrd=False)
-    if args.no_plot:
-        outs = replace(outs, plot=False)
+    if args.rrd is not None:  # else the config's (default: a single input only)
+        outs = replace(outs, rrd=args.rrd)
+    if args.plot is not None:
+        outs = replace(outs, plot=args.plot)
     if args.bag:
         outs = replace(outs, bag=True)
     cfg = replace(cfg, retarget=r, input=inp, outputs=outs)
@@ -292,8 +299,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", choices=("sequence", "multistart", "per-frame"), default=None, help="default: sequence")
     p.add_argument(
         "--timing", choices=("source", "retime"), default=None,
-        help="sequence mode: keep the clip's clock (source, default) or slow it where the robot needs longer (retime)",
+        help="sequence mode: the clip's clock, jerk-limited (source, default), or the time-optimal clock of the chosen poses (retime)",
     )
+    p.add_argument("--retime-pace", action="store_true", help="retime: no step faster than in the clip (the clip only stretches)")
+    p.add_argument("--retime-jerk", action="store_true",
+                   help="retime: track the retimed path jerk-limited too (within the jerk limits; lags the poses)")
+    for name, what in (("velocity", "the URDF velocity"), ("acceleration", "the robot's acceleration"), ("jerk", "the robot's jerk")):
+        p.add_argument(f"--{name}-scale", type=_positive_float, default=None, metavar="S",
+                       help=f"sequence mode: the output's {name} limit as a multiple of {what} limit (default 1)")
     p.add_argument("--device", default=None, help="torch device (cpu, cuda)")
     p.add_argument("--jobs", type=int_at_least(1), default=None, help="parallel worker processes, >= 1 (default 1)")
     p.add_argument("--ray", default=None, metavar="ADDRESS", help="fan the inputs out over a Ray cluster ('local' starts one)")
@@ -314,8 +327,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="input filter: the cutoff's rise with speed, Hz per arm length/s (default 6.8; higher: less lag, more jitter)")
     p.add_argument("--deadband", type=float, default=None, metavar="FRACTION",
                    help="input filter: each keypoint's deadband, a fraction of the robot's arm length (default 0.09; 0: none)")
-    p.add_argument("--no-rrd", action="store_true", help="do not write the rerun recording")
-    p.add_argument("--no-plot", action="store_true", help="do not write the PNG plot")
+    p.add_argument("--rrd", action=argparse.BooleanOptionalAction, default=None,
+                   help="write a rerun recording per input, or not (default: for a single input only)")
+    p.add_argument("--plot", action=argparse.BooleanOptionalAction, default=None,
+                   help="write a PNG plot per input, or not (default: for a single input only)")
     p.add_argument("--bag", action="store_true", help="also write a rosbag2 of sensor_msgs/JointState")
     p.add_argument("--force", action="store_true", help="redo inputs whose outputs are already complete (their own folders only)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
