@@ -58,3 +58,20 @@ def test_a_bad_yaml_value_names_the_file(tmp_path):
     text.write_text(f"urdf: {cfg.urdf_path()}\nee_link: {cfg.ee_link}\nmotion_limits: {{jerks: 3}}\n")
     with pytest.raises(ConfigError, match="unknown key"):
         load_robot(str(text))
+
+
+def test_a_joint_without_a_velocity_limit_has_none_and_the_command_generator_takes_it():
+    """A URDF joint with no velocity limit (inf): the default rule gives it no acceleration or
+    jerk limit either, and the command generator still plans (with its NO_LIMIT stand-ins)."""
+    from ocra_torch.command.jerk import NO_LIMIT, JerkLimiter
+
+    v = np.array([1.0, np.inf])
+    a, j = MotionLimits().resolve(("a", "b"), v)
+    assert np.isfinite(a[0]) and np.isinf(a[1]) and np.isinf(j[1])
+    with pytest.raises(ValueError, match="every joint named"):
+        MotionLimits(jerk={"b": float("inf")}).resolve(("a", "b"), v)
+    lim = JerkLimiter([-1.0, -1.0], [1.0, 1.0], v, a, j)
+    assert lim.v_max[1] == NO_LIMIT[0] and lim.a_max[1] == NO_LIMIT[1] and lim.j_max[1] == NO_LIMIT[2]
+    lim.reset([0.0, 0.0])
+    q = lim.step([0.5, 0.5], 0.1)
+    assert q[1] == pytest.approx(0.5) and q[0] < 0.5  # the unlimited joint is there at once, the other on its way

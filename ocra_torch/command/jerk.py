@@ -58,6 +58,7 @@ _LOG = logging.getLogger(__name__)
 
 TARGET_VELOCITIES = ("zero", "estimate")
 SYNCHRONIZATIONS = ("time", "joint")
+NO_LIMIT = (1e3, 1e5, 1e7)  # velocity, acceleration, jerk taken for a joint whose limit is inf (none)
 POSITION_TOL_RAD = 1e-7  # an overshoot of a position limit below this is rounding: clipped silently
 _OK = (Result.Working, Result.Finished)
 
@@ -253,8 +254,10 @@ class JerkLimiter:
         self.a_max = _as_vector(acceleration, n, "acceleration") * cfg.acceleration_scale
         self.j_max = _as_vector(jerk, n, "jerk") * cfg.jerk_scale
         for name, lim in (("velocity", self.v_max), ("acceleration", self.a_max), ("jerk", self.j_max)):
-            if not np.all(np.isfinite(lim) & (lim > 0)):
-                raise ValueError(f"{name} limits must be finite and > 0 for every joint, got {lim.tolist()}")
+            if not np.all(lim > 0):  # NaN fails too
+                raise ValueError(f"{name} limits must be > 0 for every joint (inf: none), got {lim.tolist()}")
+        # a joint without a limit (a URDF without a velocity limit there): Ruckig needs finite ones
+        self.v_max, self.a_max, self.j_max = (np.where(np.isfinite(lim), lim, big) for lim, big in zip((self.v_max, self.a_max, self.j_max), NO_LIMIT))
         if not np.all(lo <= hi):
             raise ValueError(f"lower limits must not exceed upper limits: {lo.tolist()} / {hi.tolist()}")
         self.periodic = np.zeros(n, dtype=bool) if periodic is None else _as_vector(periodic, n, "periodic").astype(bool)

@@ -95,7 +95,9 @@ class MotionLimits:
     jerk: float | Sequence[float] | Mapping[str, float] | None = None
 
     def resolve(self, joint_names: Sequence[str], velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(acceleration (dof,), jerk (dof,))`` for joints ``joint_names`` with URDF velocities ``velocity``."""
+        """``(acceleration (dof,), jerk (dof,))`` for joints ``joint_names`` with URDF velocities
+        ``velocity``. A joint whose URDF gives no velocity limit (inf) has no default acceleration
+        or jerk limit either (inf), unless given here."""
         a = _per_joint(self.acceleration, joint_names, ACCELERATION_PER_VELOCITY * np.asarray(velocity, float), "acceleration")
         j = _per_joint(self.jerk, joint_names, JERK_PER_ACCELERATION * a, "jerk")
         return a, j
@@ -104,12 +106,16 @@ class MotionLimits:
 def _per_joint(value, joint_names: Sequence[str], default: np.ndarray, what: str) -> np.ndarray:
     n = len(joint_names)
     if value is None:
-        out = default.copy()
+        return default.copy()  # the rule: inf where the URDF has no velocity limit
     elif isinstance(value, Mapping):
         unknown = sorted(set(value) - set(joint_names))
         if unknown:
             raise ValueError(f"motion_limits {what}: {unknown} are not optimised joints; joints: {list(joint_names)}")
+        given = np.array([jn in value for jn in joint_names])
         out = np.array([float(value[jn]) if jn in value else default[i] for i, jn in enumerate(joint_names)])
+        if not np.all(np.isfinite(out[given]) & (out[given] > 0)):
+            raise ValueError(f"motion_limits {what} must be finite and > 0 for every joint named, got {dict(value)}")
+        return out
     elif _is_finite_number(value):
         out = np.full(n, float(value))
     else:
