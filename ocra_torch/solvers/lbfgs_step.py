@@ -9,8 +9,7 @@ no data-dependent Python control flow and no host synchronisation (on a GPU the 
 without a sync). The curvature history is newest first and shifted by one slot per iteration
 (no ring-buffer pointer), so every iteration is the same computation.
 
-The OCRA problem is one such ``evaluate`` (``reparam.ocra_evaluate``); the sequence refinement
-(``offline.sequence.refine_path``) is another. The native C kernels run the same iteration
+The OCRA problem is one such ``evaluate`` (``reparam.ocra_evaluate``). The native C kernels run the same iteration
 (``ocra_torch.native``), tested iterate for iterate against this one.
 
 State per row: ``z`` the variables, ``f``/``g`` value and gradient at ``z``, ``S``/``Y``/``rho``

@@ -3,8 +3,8 @@
 A joint with limits ``[lo, hi]`` is ``q = c + r sin(z)``, ``c = (lo + hi) / 2``, ``r = (hi - lo) / 2``;
 a continuous joint is ``q = z``. Every ``z`` maps into the limits, so a problem in ``z`` is
 unconstrained and smooth, and L-BFGS's curvature pairs stay valid. The torch definition, used
-by the multi-start, the warm solve, the sweeps and the sequence refinement (the C kernels,
-which iterate in the same variables, get ``c`` and ``r`` with the robot). :func:`ocra_evaluate`
+by the multi-start and the warm solve (the C kernels, which iterate in the same variables, also
+for the sweeps and the branch tracks, get ``c`` and ``r`` with the robot). :func:`ocra_evaluate`
 is the OCRA objective in these variables, in the ``evaluate(z) -> (f, g)`` form of
 :class:`~.lbfgs_step.LbfgsStep`.
 """
