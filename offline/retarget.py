@@ -44,7 +44,7 @@ from ..io.trajectory import Trajectory
 from ..solvers.tracks import branch_candidates
 from .retime import retime_path
 from ..command.jerk import JerkLimiter, track_path
-from ..command.metrics import acceleration_violations, jerk_violations, lag_s, velocity_violations
+from ..command.metrics import acceleration_violations, lag_s, motion_report, velocity_violations
 from .sequence import SequenceConfig, select_path, unwrap_path
 
 MODES = ("sequence", "multistart", "per-frame")
@@ -223,27 +223,21 @@ def _solve_sequence(model, targets, valid, t_s, loss, cfg, progress) -> tuple[np
         progress(e - s)
     q[~valid] = np.nan
     t_out = np.asarray(t_s, dtype=np.float64).copy()
-    moved, info = 0, {}
+    cmd = scfg.command
+    a_max = model.acceleration_np * cmd.acceleration_scale
     if scfg.timing == "source":  # the chosen path where it is feasible, else its jerk-limited tracking
-        path = q
-        cmd = scfg.command
-        v, a, j = model.velocity_np * cmd.velocity_scale, model.acceleration_np * cmd.acceleration_scale, model.jerk_np * cmd.jerk_scale
-        feasible = not (velocity_violations(path, t_out, v, continuous).any() or acceleration_violations(path, t_out, a, continuous).any()
-                        or jerk_violations(path, t_out, j, continuous).any())  # fmt: skip
-        if not feasible:
-            q = track_path(path, t_out, JerkLimiter.for_model(model, cmd))
-        moved = int((np.abs(q - path) > 1e-9).any(axis=1).sum())
-        info = {"path_q_rad": path}  # the chosen path, for the lag (measured after the solve's clock stops)
+        rep = motion_report(q, t_out, v_max, a_max, model.jerk_np * cmd.jerk_scale, continuous)
+        track = bool(rep.velocity_violations or rep.acceleration_violations or rep.jerk_violations)
+        info = {"path_q_rad": q}  # the chosen path, for the lag (measured after the solve's clock stops)
     else:  # the time-optimal clock of the chosen path (TOPP-RA), from the clip's first frame time
-        cmd = scfg.command
-        rt = retime_path(q, v_max, model.acceleration_np * cmd.acceleration_scale, continuous, t_s, source_pace=scfg.retime_pace)
+        rt = retime_path(q, v_max, a_max, continuous, t_s, source_pace=scfg.retime_pace)
         t_out = float(t_s[0]) + rt.t_s
-        if scfg.retime_jerk:
-            path = q
-            q = track_path(path, t_out, JerkLimiter.for_model(model, cmd))
-            moved = int((np.abs(q - path) > 1e-9).any(axis=1).sum())
+        track = scfg.retime_jerk
         info = {"time_scale": rt.time_scale, "retime_segments": rt.segments, "retime_grid_points": rt.grid_points}
-    return q, t_out, moved, info
+    if not track:
+        return q, t_out, 0, info
+    cmd_q = track_path(q, t_out, JerkLimiter.for_model(model, cmd))
+    return cmd_q, t_out, int((np.abs(cmd_q - q) > 1e-9).any(axis=1).sum()), info
 
 
 def _solve_per_frame(model, targets, valid, t_s, loss, cfg, progress) -> np.ndarray:

@@ -56,6 +56,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..command.metrics import divided_differences
+
 log = logging.getLogger(__name__)
 
 HOLD_S = 1e-9  # a step the robot covers in under this many seconds at full speed is a hold
@@ -150,9 +152,9 @@ def fd_motion(q_rad: np.ndarray, t_s: np.ndarray, at_rest: bool = True) -> tuple
     ``2 (v_k - v_{k-1}) / (h_{k-1} + h_k)``; with ``at_rest`` it has ``K`` rows, the end ones
     ``2 v / h`` of the first and last step (leaving or reaching rest within one step takes at
     least that), else ``K-2``."""
+    v = divided_differences(q_rad, t_s, 1)
+    acc = divided_differences(q_rad, t_s, 2)
     h = np.diff(t_s)[:, None]
-    v = np.diff(q_rad, axis=0) / h
-    acc = 2.0 * np.diff(v, axis=0) / (h[1:] + h[:-1])
     if at_rest and len(v):
         acc = np.concatenate([2.0 * v[:1] / h[:1], acc, -2.0 * v[-1:] / h[-1:]])
     return v, acc

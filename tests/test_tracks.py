@@ -29,16 +29,6 @@ def _joint_wave(model, T: int, seed: int = 0) -> np.ndarray:
     return mid + 0.5 * half * np.sin(2 * np.pi * freq * t[:, None] + phase)
 
 
-@pytest.fixture(scope="module")
-def rx200():
-    return load_robot("rx200")[0]
-
-
-@pytest.fixture(scope="module")
-def panda():
-    return load_robot("panda")[0]
-
-
 def test_keyframes_cover_both_ends():
     assert keyframes(1, 48).tolist() == [0]
     assert keyframes(100, 48).tolist() == [0, 48, 96, 99]

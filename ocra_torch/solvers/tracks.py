@@ -2,8 +2,8 @@
 its own solution at the frame before, so each lane stays on one IK branch as the target moves.
 
 The offline ``sequence`` mode takes its per-frame candidates from here (``offline/sequence.py``
-chooses one branch along the clip among them). A multi-start solves the first frame (the seeds);
-every later frame costs one short warm L-BFGS per distinct lane (a warm start from the frame
+chooses one branch along the clip among them). A multi-start solves each keyframe (the seeds);
+every other frame costs one short warm L-BFGS per distinct lane (a warm start from the frame
 before converges in a few iterations), so a frame costs a small fraction of a cold multi-start.
 Two lanes that fall into one basin are duplicates: up to ``reseed_per_frame`` of them per frame
 restart from a fresh random start, so the lanes keep exploring other branches along the clip.
@@ -23,6 +23,7 @@ import torch
 
 from .. import native
 from ..loss.terms import LossConfig
+from ..model.branches import wrap_angle
 from ..model.robot import RobotModel
 from ..targets.human import HumanFrames
 from .lbfgs import LbfgsConfig, lbfgs_multistart, resolve_backend
@@ -93,9 +94,8 @@ def branch_candidates(
         return _per_frame_candidates(model, targets, loss, multistart, warm_first)
     keys = keyframes(T, cfg.key_every)
     warm = None
-    if warm_first is not None and np.isfinite(warm_first).all():
-        warm = torch.zeros(len(keys), n, **kw)
-        warm[:] = torch.as_tensor(warm_first, **kw)  # also a start elsewhere: harmless, one of K
+    if warm_first is not None and np.isfinite(warm_first).all():  # also a start elsewhere: harmless, one of K
+        warm = torch.as_tensor(warm_first, **kw).expand(len(keys), -1)
     res = lbfgs_multistart(m64, tg64[torch.as_tensor(keys)], loss, multistart, warm=warm, return_all=True)
     q_all, f_all = res.q_all.numpy(), res.loss_all.numpy()
     bounded = m64.bounded.numpy()
@@ -108,18 +108,19 @@ def branch_candidates(
     tgt = native.target_array(tg64)
     fresh = [0, 0]
 
+    def q_of(z_rad: np.ndarray) -> np.ndarray:  # joints of sine variables, rounding clipped off
+        return np.minimum(np.maximum(rp.q(z_rad), m64.lower_np), m64.upper_np)
+
     def seed_row(row: int, key: int, col: int, first: bool) -> None:
         """Row ``row`` of column ``col``: the best distinct lanes that arrived there (none at the
         chain's start), as they are, then keyframe ``key``'s best distinct solutions, moved off any
         limit they sit on (``START_MARGIN``: else a joint there could never move) and scored there."""
         pick = best_distinct(q_all[key], f_all[key], 2 * K if first else K, bounded, cfg.dup_tol_rad)
         z_key = rp.z(q_all[key][pick], START_MARGIN)
-        q_key = np.minimum(np.maximum(rp.q(z_key), m64.lower_np), m64.upper_np)
-        f_key = obj.loss_terms(q_key, tgt[row])[:, 0]
+        f_key = obj.loss_terms(q_of(z_key), tgt[row])[:, 0]
         f_key = np.where(np.isfinite(f_key), f_key, np.inf)
         if not first:
-            q_in = np.minimum(np.maximum(rp.q(z[row, col]), m64.lower_np), m64.upper_np)
-            keep = best_distinct(q_in, f[row, col], K, bounded, cfg.dup_tol_rad)
+            keep = best_distinct(q_of(z[row, col]), f[row, col], K, bounded, cfg.dup_tol_rad)
             z_key, f_key = np.concatenate([z[row, col][keep], z_key]), np.concatenate([f[row, col][keep], f_key])
         z[row, col] = z_key
         f[row, col] = f_key
@@ -138,7 +139,7 @@ def branch_candidates(
         run_chunks(lambda a, b: [chain(c) for c in range(a, b)], 2, threads or torch.get_num_threads(), 1)
     else:
         seed_row(0, 0, 0, True)
-    q = np.minimum(np.maximum(rp.q(z), m64.lower_np), m64.upper_np).reshape(T, 4 * K, n)
+    q = q_of(z).reshape(T, 4 * K, n)
     return q, np.where(np.isfinite(f), f, np.inf).reshape(T, 4 * K), sum(fresh)
 
 
@@ -161,7 +162,7 @@ def _duplicates(q: np.ndarray, f: np.ndarray, bounded: np.ndarray, tol: float) -
             if src[k] != k:
                 continue
             d = q[lane] - q[k]
-            d = np.where(bounded, d, np.remainder(d + np.pi, 2 * np.pi) - np.pi)
+            d = np.where(bounded, d, wrap_angle(d))
             if np.abs(d).max() <= tol:
                 src[lane] = k
                 break

@@ -353,11 +353,11 @@ OCRA_API void ocra_warm_step(const Robot* R, const double* tgt, const double* li
    (max |dq|, continuous joints modulo 2 pi) of a lower lane's of its job at the frame before is
    a duplicate (two lanes in one basin): up to `reseed` duplicates per job and frame, and every
    lane with a non-finite loss, start afresh (no memory) from the next of the P random starts zr
-   (P x n, used in turn) with the seed parameters (ip_seed, dp_seed); the other duplicates take their original lane's result; each job draws from zr from its own cursor
-   (cursors, J: in/out), so a job's result does not depend on the others run with it. The jobs
-   advance in lockstep: the distinct
-   lanes of every job at one step are solved in one lbfgs_frame call against their own frames'
-   targets (a batch of lanes fills the SIMD blocks), with the warm parameters (ip_warm, dp_warm;
+   (P x n, used in turn) with the seed parameters (ip_seed, dp_seed); the other duplicates take
+   their original lane's result. Each job draws from zr from its own cursor (cursors, J: in/out),
+   so a job's result does not depend on the others run with it. The jobs advance in lockstep:
+   the distinct lanes of every job at one step are solved in one lbfgs_frame call against their
+   own frames' targets (a batch of lanes fills the SIMD blocks), with the warm parameters (ip_warm, dp_warm;
    their history length serves both; the first step from the seeds, which has no curvature memory
    yet, with the seed parameters). jobs: J x 3 ints (first, last, column); tgt (T x TGT_SIZE).
    Returns the number of lanes started afresh, or -1 on a bad job or K > MAXK. */
