@@ -104,6 +104,7 @@ def summarize(a: argparse.Namespace, rec: dict, rss: list[tuple[float, int]], ra
         "skeletons": rec["skeletons"],
         "commands": len(lat),
         "uncommanded": max(rec["skeletons_since_first_cmd"] - len(lat), 0),
+        "repeated_commands": rec["repeated_commands"],
         "deadline_s": period_s,
         "deadline_misses": sum(1 for x in lat if x > period_s),
         "latency_s": percentile_table(lat),
@@ -131,7 +132,8 @@ def print_summary(s: dict) -> None:
     ms = lambda d, k: f"{1e3 * d[k]:.1f}" if k in d else "-"  # noqa: E731
     lat, sol, rss = s["latency_s"], s["solve_time_s"], s["rss_mib"]
     print(f"soak: ocra_sim_node ({s['robot']}) fed at {s['rate_hz']:g} Hz for {s['ran_s'] / 60:.1f} min")
-    print(f"skeletons {s['skeletons']}, commands {s['commands']}, uncommanded {s['uncommanded']}")
+    print(f"skeletons {s['skeletons']}, commands {s['commands']}, uncommanded {s['uncommanded']}, "
+          f"commands repeating a skeleton's stamp {s['repeated_commands']}")
     print("latency skeleton stamp -> command (ms): " + ", ".join(f"{k} {ms(lat, k)}" for k in lat if k != "mean"))
     print("solve time (ms): " + ", ".join(f"{k} {ms(sol, k)}" for k in sol if k != "mean"))
     print(f"deadline misses (latency > {1e3 * s['deadline_s']:.1f} ms): {s['deadline_misses']} of {s['commands']}")
@@ -174,7 +176,8 @@ def soak(a: argparse.Namespace) -> int:
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
 
-    rec = {"skeletons": 0, "skeletons_since_first_cmd": 0, "latency_s": [], "solve_s": [], "first_cmd": None}
+    rec = {"skeletons": 0, "skeletons_since_first_cmd": 0, "latency_s": [], "solve_s": [], "first_cmd": None,
+           "command_stamps": set(), "repeated_commands": 0}
     lock = threading.Lock()
 
     def on_skeleton(_msg) -> None:
@@ -185,7 +188,10 @@ def soak(a: argparse.Namespace) -> int:
 
     def on_command(msg) -> None:
         t = time.time()
+        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         with lock:
+            rec["repeated_commands"] += stamp_ns in rec["command_stamps"]  # one command per skeleton at most
+            rec["command_stamps"].add(stamp_ns)
             if rec["first_cmd"] is None:
                 rec["first_cmd"] = time.monotonic()
                 return  # the first command came from the cold multi-start: not a steady-state figure

@@ -25,7 +25,9 @@ def test_soak_for_a_few_seconds_prints_a_summary_that_parses():
     assert lines[-1].startswith("SOAK_SUMMARY "), r.stdout
     s = json.loads(lines[-1][len("SOAK_SUMMARY "):])
     assert s["node_alive_at_end"] and 5.5 <= s["ran_s"] < 30
-    assert s["commands"] > 0.3 * 30 * 6 and s["skeletons"] >= s["commands"]
+    # The recorder may miss skeletons on a loaded machine (the publisher keeps 10), so the bound on
+    # the commands is the publisher's clock and one command per skeleton stamp, not its own count.
+    assert 0.3 * 30 * 6 < s["commands"] <= 30 * (s["ran_s"] + 1) and s["repeated_commands"] == 0
     lat = s["latency_s"]
     assert 0 < lat["p50"] <= lat["p95"] <= lat["p99"] <= lat["max"] < 5.0
     assert 0 <= s["deadline_misses"] <= s["commands"] and s["deadline_s"] == 1 / 30
