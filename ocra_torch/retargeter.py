@@ -27,7 +27,7 @@ import torch
 from . import native
 from .command.jerk import JerkLimitConfig, JerkLimiter
 from .targets.filter import FilterConfig, TargetFilter
-from .targets.human import DEFAULT_PLAUSIBILITY, PACKED_SLICES, ArmPlausibility, HumanFrames, packed_problems
+from .targets.human import DEFAULT_PLAUSIBILITY, PACKED_SLICES, ArmPlausibility, HumanFrames, frame_problem
 from .loss.terms import LossConfig
 from .targets.normalize import reach_limit_m
 from .loss.objective import fk_targets, ocra_loss
@@ -252,9 +252,9 @@ class Retargeter:
         self._undo = None  # withdraw() undoes this frame's command only
         tgt = target.packed()  # (13,) float64: the checks and the native kernel read this
         side = target.side
-        problems = [what for what, mask in packed_problems(tgt, self.cfg.plausibility) if mask]
-        if problems:
-            return self._fail(f"invalid input: {problems[0]}", t0)
+        problem = frame_problem(tgt, self.cfg.plausibility)
+        if problem is not None:
+            return self._fail(f"invalid input: {problem}", t0)
         stale = self._last_t is not None and t_s is not None and (t_s - self._last_t) > self.cfg.stale_after_s
         if self._filter is not None:  # only a frame that passed the checks enters the filter
             if stale:

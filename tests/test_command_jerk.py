@@ -19,7 +19,7 @@ from ocra_torch.command import (
     track_path,
     velocity_violations,
 )
-from ocra_torch.command.jerk import position_bounds, stop_velocity
+from ocra_torch.command.jerk import excursion_bound, position_bounds, stop_velocity
 from ocra_torch.robots import load_robot
 
 RTOL = 1e-6  # the violation counts' slack (rounding of the sampled states)
@@ -135,6 +135,38 @@ def test_position_bounds_match_dense_sampling():
         missed += int(np.abs(ruckig - b).max() > 1e-4)
     # the case position_bounds exists for (should a later Ruckig fix it, position_bounds may go)
     assert missed > 10
+
+
+def test_excursion_bound_holds_on_densely_sampled_plans():
+    """The position check's shortcut: along a Ruckig plan, no position passes Ruckig's own
+    extrema by more than excursion_bound, over random states (within the limits, and beyond them
+    for the brake pre-phase), targets, target velocities and both synchronisations; and the bound
+    is not vacuous (the plans that miss an extremum come within a few times of it)."""
+    rng = np.random.default_rng(7)
+    n, v_max, a_max, j_max = 3, 2.0, 5.0, 50.0
+    rk, traj = Ruckig(n), Trajectory(n)
+    worst = 0.0
+    for trial in range(300):
+        beyond = trial % 5 == 0
+        inp = InputParameter(n)
+        inp.max_velocity, inp.max_acceleration, inp.max_jerk = [v_max] * n, [a_max] * n, [j_max] * n
+        inp.current_position = rng.uniform(-1, 1, n).tolist()
+        inp.current_velocity = (rng.uniform(-2.5, 2.5, n) if beyond else rng.uniform(-v_max, v_max, n)).tolist()
+        inp.current_acceleration = (rng.uniform(-6, 6, n) if beyond else rng.uniform(-a_max, a_max, n)).tolist()
+        inp.target_position = rng.uniform(-1, 1, n).tolist()
+        drifts = trial % 2 == 1
+        inp.target_velocity = rng.uniform(-1.5, 1.5, n).tolist() if drifts else [0.0] * n
+        if trial % 3 == 0:
+            inp.synchronization = Synchronization.No
+        rk.calculate(inp, traj)
+        p = np.array([traj.at_time(x)[0] for x in np.linspace(0.0, traj.duration, 2001)])
+        for i, e in enumerate(traj.position_extrema):
+            bound = excursion_bound(inp.current_velocity[i], inp.current_acceleration[i], v_max, 0.5 / j_max,
+                                    traj.duration, drifts)
+            past = max(e.min - p[:, i].min(), p[:, i].max() - e.max, 0.0)
+            assert past <= bound + 1e-9, (trial, i, past, bound)
+            worst = max(worst, past / bound)
+    assert worst > 0.2  # plans do pass Ruckig's extrema, by a fair share of the bound (0.49 of it here)
 
 
 def test_stop_velocity_inverts_the_stopping_distance():

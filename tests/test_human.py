@@ -8,7 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from ocra_torch.targets.human import DEFAULT_PLAUSIBILITY, ArmPlausibility, HumanFrames, packed_problems
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from ocra_torch.targets.human import DEFAULT_PLAUSIBILITY, ArmPlausibility, HumanFrames, frame_problem, packed_problems
 from ocra_torch.model.rotations import quat_wxyz_to_matrix, quat_xyzw_to_wxyz
 
 F64 = torch.float64
@@ -316,3 +319,33 @@ def test_packed_problems_is_vectorised_over_any_batch():
     bad[1, 2] = True
     np.testing.assert_array_equal(masks["an implausibly long forearm (elbow-hand > 1.5 m; positions must be metres)"], bad)
     assert sum(m for m in masks.values()).max() == 1  # each bad frame named once
+
+
+_VALUES = st.one_of(st.floats(-2.0, 2.0), st.sampled_from([0.0, 1e-7, -1e-7, 0.5, 1.0, 1.0004, 1.002, 1e3, 1e4, 1e300,
+                                                           -1e300, math.inf, -math.inf, math.nan]))
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.lists(_VALUES, min_size=13, max_size=13), st.booleans())
+def test_frame_problem_is_packed_problems_on_one_frame(values, near_valid):
+    """The live path's one-frame check names the same first problem as the batched one."""
+    x = np.asarray(values, dtype=np.float64)
+    if near_valid:  # most live frames are valid: perturb a valid one in a few places
+        base = batch_with(0).packed()[0]
+        keep = np.isfinite(x) & (np.abs(x) < 1.5)
+        x = np.where(keep, base, x)
+    first = next((what for what, mask in packed_problems(x[None]) if mask[0]), None)
+    assert frame_problem(x) == first
+    assert frame_problem(x, ArmPlausibility(max_segment_m=0.3)) == next(
+        (what for what, mask in packed_problems(x[None], ArmPlausibility(max_segment_m=0.3)) if mask[0]), None)
+
+
+def test_frame_problem_accepts_a_valid_frame_and_names_each_problem():
+    x = batch_with(0).packed()[0]
+    assert frame_problem(x) is None
+    bad = x.copy(); bad[6] = math.nan  # noqa: E702
+    assert frame_problem(bad) == "a non-finite (NaN or inf) value"
+    bad = x.copy(); bad[11:13] = 0.0; bad[9:11] = 0.0  # noqa: E702
+    assert frame_problem(bad) == "a zero hand quaternion"
+    bad = x.copy(); bad[3:6] = bad[0:3]  # noqa: E702
+    assert frame_problem(bad) == "a zero-length upper arm (shoulder-elbow < 1e-06 m)"

@@ -61,6 +61,7 @@ SYNCHRONIZATIONS = ("time", "joint")
 NO_LIMIT = (1e3, 1e5, 1e7)  # velocity, acceleration, jerk taken for a joint whose limit is inf (none)
 POSITION_TOL_RAD = 1e-7  # an overshoot of a position limit below this is rounding: clipped silently
 _OK = (Result.Working, Result.Finished)
+SPEED_SLACK = 1.01  # on excursion_bound, the position check's shortcut (rounding of Ruckig's profiles)
 
 
 @dataclass(frozen=True)
@@ -119,26 +120,51 @@ def position_bounds(traj: Trajectory, joints=None) -> list[tuple[float, float]]:
     for i in range(len(profiles)) if joints is None else joints:
         e, pr = extrema[i], profiles[i]
         lo, hi = e.min, e.max
-        v, br = pr.v, pr.brake
-        # a velocity zero inside a phase shows as a sign change across it (Ruckig covers the phases
-        # of non-zero jerk); the brake pre-phases and the drift are rare
-        reverses = any(v[k] * v[k + 1] < 0 for k in range(7))
-        if reverses or br.duration > 0 or v[7] != 0.0:
-            t, j, a, p = pr.t, pr.j, pr.a, pr.p
-            phases = [(t[k], a[k], v[k], p[k]) for k in range(7) if t[k] > 0 and j[k] == 0.0 and a[k] != 0.0] if reverses else []
-            if br.duration > 0:
-                phases += [(br.t[k], br.a[k], br.v[k], br.p[k]) for k in range(2) if br.t[k] > 0 and br.j[k] == 0.0 and br.a[k] != 0.0]
-            for T, A, V, P in phases:
-                r = -V / A
-                if 0 < r < T:
-                    x = P + r * (V + r * A / 2)
-                    lo, hi = min(lo, x), max(hi, x)
+        v = pr.v
+        t = j = None
+        # a velocity zero inside phase k shows as a sign change across it; Ruckig covers the
+        # phases of non-zero jerk, this the phases of constant acceleration
+        for k in range(7) if min(v) < 0.0 < max(v) else ():
+            if v[k] * v[k + 1] < 0.0:
+                if j is None:
+                    t, j, a, p = pr.t, pr.j, pr.a, pr.p
+                if j[k] == 0.0 and a[k] != 0.0:
+                    r = -v[k] / a[k]
+                    if 0 < r < t[k]:
+                        x = p[k] + r * (v[k] + r * a[k] / 2)
+                        lo, hi = min(lo, x), max(hi, x)
+        br = pr.brake  # the brake pre-phases and the drift are rare
+        if br.duration > 0:
+            for T, J, A, V, P in zip(br.t, br.j, br.a, br.v, br.p):
+                if T > 0 and J == 0.0 and A != 0.0:
+                    r = -V / A
+                    if 0 < r < T:
+                        x = P + r * (V + r * A / 2)
+                        lo, hi = min(lo, x), max(hi, x)
+        if v[7] != 0.0:
+            t, a, p = pr.t, pr.a, pr.p
             drift = duration - br.duration - sum(t)
-            if drift > 0 and v[7] != 0.0:
+            if drift > 0:
                 x = p[7] + drift * (v[7] + drift * a[7] / 2)
                 lo, hi = min(lo, x), max(hi, x)
         out.append((lo, hi))
     return out
+
+
+def excursion_bound(v0: float, a0: float, v_max: float, half_inv_jerk: float, duration: float, drifts: bool) -> float:
+    """How far a joint's position can pass Ruckig's ``position_extrema`` along a plan of
+    ``duration`` s from velocity ``v0`` and acceleration ``a0`` (velocity limit ``v_max``,
+    ``half_inv_jerk`` = ``1 / (2 j_max)``). The extrema hold the phase boundaries; what they miss
+    (:func:`position_bounds`) is a velocity zero inside a phase of constant acceleration, reached
+    from the phase's start at a speed ``V <= v_max`` in ``r <= duration``: at most ``V r / 2``
+    beyond. A state beyond the limits gets a brake pre-phase, in which the speed grows at most
+    by ``a0^2 / (2 j_max)`` while the acceleration is taken to zero at the jerk limit; there,
+    and for a plan arriving with a velocity (``drifts``: a joint arriving early drifts on), the
+    bound is the distance at that speed over the whole plan. Times ``SPEED_SLACK`` for rounding."""
+    s0 = abs(v0) + a0 * a0 * half_inv_jerk
+    if s0 <= v_max and not drifts:
+        return SPEED_SLACK * 0.5 * v_max * duration
+    return SPEED_SLACK * (v_max if v_max >= s0 else s0) * duration
 
 
 def _as_vector(x, n: int, what: str) -> np.ndarray:
@@ -158,6 +184,8 @@ class _Planner:
         self._bounded_idx = np.flatnonzero(self.bounded).tolist()
         self._lo_tol = [float(lower[i]) - POSITION_TOL_RAD for i in self._bounded_idx]
         self._hi_tol = [float(upper[i]) + POSITION_TOL_RAD for i in self._bounded_idx]
+        self._v_b = [float(v_max[i]) for i in self._bounded_idx]
+        self._half_inv_j = [0.5 / float(j_max[i]) for i in self._bounded_idx]
         self.ruckig, self.traj, self.plan_traj = Ruckig(n), Trajectory(n), Trajectory(n)
         self.plan_t: float | None = None  # None: no plan (after a reset or a stop)
         self.check_positions = True  # False: plans are not checked against the position limits (track_path's fast pass)
@@ -171,21 +199,37 @@ class _Planner:
         inp.control_interface, inp.synchronization = interface, sync
         return inp
 
-    def _within(self) -> bool:
-        """The trajectory in ``self.traj`` stays within the position limits (:func:`position_bounds`)."""
-        for (mn, mx), lo, hi in zip(position_bounds(self.traj, self._bounded_idx), self._lo_tol, self._hi_tol):
+    def _within(self, v: list[float], a: list[float], drifts: bool) -> bool:
+        """The trajectory in ``self.traj``, planned from velocity ``v`` and acceleration ``a``,
+        stays within the position limits. A joint whose Ruckig extrema lie farther inside the
+        limits than :func:`excursion_bound` is within them without more (the common case: this
+        runs on every live frame); the others are checked exactly (:func:`position_bounds`)."""
+        traj = self.traj
+        extrema, duration = traj.position_extrema, traj.duration
+        exact = []
+        for k, i in enumerate(self._bounded_idx):
+            e = extrema[i]
+            mn, mx, lo, hi = e.min, e.max, self._lo_tol[k], self._hi_tol[k]
             if mn < lo or mx > hi:
                 return False
+            reach = excursion_bound(v[i], a[i], self._v_b[k], self._half_inv_j[k], duration, drifts)
+            if mn - reach < lo or mx + reach > hi:
+                exact.append(k)
+        if exact:
+            for k, (mn, mx) in zip(exact, position_bounds(traj, [self._bounded_idx[k] for k in exact])):
+                if mn < self._lo_tol[k] or mx > self._hi_tol[k]:
+                    return False
         return True
 
     def plan(self, q, v, a, target, v_t, min_duration, sync) -> bool:
         """A plan to ``target`` arriving at ``v_t`` in ``self.traj``; True when Ruckig found one
         and it stays within the position limits."""
         inp = self.inp
-        inp.current_position, inp.current_velocity, inp.current_acceleration = q.tolist(), v.tolist(), a.tolist()
+        v, a = v.tolist(), a.tolist()
+        inp.current_position, inp.current_velocity, inp.current_acceleration = q.tolist(), v, a
         inp.target_position, inp.target_velocity = target.tolist(), v_t.tolist()
         inp.minimum_duration, inp.synchronization = min_duration, sync
-        return self.ruckig.calculate(inp, self.traj) in _OK and (not self.check_positions or self._within())
+        return self.ruckig.calculate(inp, self.traj) in _OK and (not self.check_positions or self._within(v, a, v_t.any()))
 
     def brake(self, q, v, a) -> Trajectory:
         """The stop from ``(q, v, a)`` in ``self.traj``."""

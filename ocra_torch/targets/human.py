@@ -96,6 +96,39 @@ def packed_problems(x: np.ndarray, plausible: ArmPlausibility = DEFAULT_PLAUSIBI
     ]
 
 
+def frame_problem(x, plausible: ArmPlausibility = DEFAULT_PLAUSIBILITY) -> str | None:
+    """The first problem of one packed frame ``x`` ``(13,)``, as :func:`packed_problems` names it
+    (its first entry whose mask is set), or None for a valid frame: the same checks in the same
+    order, on Python floats (the live path's form; numpy's per-call overhead on 13 numbers cost
+    more than the rest of the checks; ``tests/test_human.py`` holds the two equal)."""
+    z = x.tolist() if isinstance(x, np.ndarray) else [float(v) for v in x]
+    what = _problem_texts(plausible)
+    if not math.isfinite(sum(z)):  # NaN / inf anywhere (or values near 1e308: then by each value)
+        if not all(math.isfinite(v) for v in z):
+            return what[0]
+    far = max(abs(v) for v in z[0:9]) > plausible.max_abs_position_m
+    if far:
+        return what[1]
+    u0, u1, u2 = z[3] - z[0], z[4] - z[1], z[5] - z[2]
+    f0, f1, f2 = z[6] - z[3], z[7] - z[4], z[8] - z[5]
+    upper2, fore2 = u0 * u0 + u1 * u1 + u2 * u2, f0 * f0 + f1 * f1 + f2 * f2
+    lo, hi = plausible.min_segment_m, plausible.max_segment_m
+    if upper2 < lo * lo:
+        return what[2]
+    if fore2 < lo * lo:
+        return what[3]
+    if upper2 > hi * hi:
+        return what[4]
+    if fore2 > hi * hi:
+        return what[5]
+    qn2 = z[9] * z[9] + z[10] * z[10] + z[11] * z[11] + z[12] * z[12]
+    if qn2 < 1e-18:
+        return what[6]
+    if qn2 > (1 + QUAT_NORM_TOL) ** 2 or qn2 < (1 - QUAT_NORM_TOL) ** 2:
+        return what[7]
+    return None
+
+
 @functools.lru_cache(maxsize=16)
 def _problem_texts(plausible: ArmPlausibility) -> tuple[str, ...]:
     """The descriptions of :func:`packed_problems`, in its order (built once per limits: this
