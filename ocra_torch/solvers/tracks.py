@@ -145,30 +145,24 @@ def branch_candidates(
 
 def best_distinct(q_rad: np.ndarray, loss: np.ndarray, k: int, bounded: np.ndarray, tol: float) -> np.ndarray:
     """Indices ``(k,)`` into ``q_rad`` (M, dof) of its ``k`` lowest-loss configurations that are
-    pairwise more than ``tol`` apart, then (where fewer are distinct) of the best again."""
+    pairwise more than ``tol`` apart (max over the joints; continuous joints modulo 2 pi), then
+    (where fewer are distinct) of the best again. Greedy in order of loss: a configuration is
+    taken unless its loss is not finite or it lies within ``tol`` of one taken before."""
     order = np.argsort(np.where(np.isfinite(loss), loss, np.inf), kind="stable")
-    src = _duplicates(q_rad[order], loss[order], bounded, tol)
-    pick = [int(order[i]) for i in range(len(order)) if src[i] == i][:k]
+    q, finite = q_rad[order], np.isfinite(loss[order]).tolist()
+    d = q[:, None, :] - q[None, :, :]  # all pairs at once: M is a few dozen
+    if not bounded.all():
+        d = np.where(bounded, d, wrap_angle(d))
+    close = (np.abs(d).max(axis=-1) <= tol).tolist()
+    taken: list[int] = []
+    for i in range(len(order)):
+        if finite[i] and not any(close[i][j] for j in taken):
+            taken.append(i)
+            if len(taken) == k:
+                break
+    pick = [int(order[i]) for i in taken]
     pick += [pick[0]] * (k - len(pick)) if pick else [int(order[0])] * k
     return np.array(pick, dtype=np.int64)
-
-
-def _duplicates(q: np.ndarray, f: np.ndarray, bounded: np.ndarray, tol: float) -> np.ndarray:
-    """``src`` (K,): each lane's original (itself, a lower lane within ``tol``, or -1: lost)."""
-    K = len(q)
-    src = np.arange(K)
-    for lane in range(K):
-        for k in range(lane):
-            if src[k] != k:
-                continue
-            d = q[lane] - q[k]
-            d = np.where(bounded, d, wrap_angle(d))
-            if np.abs(d).max() <= tol:
-                src[lane] = k
-                break
-        if not np.isfinite(f[lane]) and src[lane] == lane:
-            src[lane] = -1
-    return src
 
 
 def _per_frame_candidates(model, targets, loss, multistart, warm_first) -> tuple[np.ndarray, np.ndarray, int]:
