@@ -15,6 +15,7 @@
   <exec_depend>control_msgs</exec_depend>
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>  <!-- the launch files find config/ with it -->
   <!-- Python dependencies (torch, pytorch-kinematics, mediapipe, rerun-sdk, ...) are pip packages:
        pip install 'ocra-torch[camera,viz]' in the environment that runs the nodes (docs/ros.md). -->
 

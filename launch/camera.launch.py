@@ -11,6 +11,10 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
+# the robots with a config/<robot>.yaml (tests/test_launch_files.py checks the two agree)
+ROBOTS = ["rx200", "panda", "ur5", "so101"]
+BOOL = ["true", "false"]
+
 
 def _nodes(context):
     arg = lambda name: LaunchConfiguration(name).perform(context)  # noqa: E731
@@ -21,8 +25,8 @@ def _nodes(context):
 
 def generate_launch_description():
     return LaunchDescription([
-        DeclareLaunchArgument("robot", default_value="rx200", description="whose proportions the arm is scaled to"),
+        DeclareLaunchArgument("robot", default_value="rx200", choices=ROBOTS, description="whose proportions the arm is scaled to"),
         DeclareLaunchArgument("source", default_value="oakd", description="oakd, oakd:rgb, webcam, webcam:N or a video file"),
-        DeclareLaunchArgument("preview", default_value="true", description="show the camera preview (c: calibrate again)"),
+        DeclareLaunchArgument("preview", default_value="true", choices=BOOL, description="show the camera preview (c: calibrate again)"),
         OpaqueFunction(function=_nodes),
     ])

@@ -22,6 +22,10 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
+# the robots with a config/<robot>.yaml (tests/test_launch_files.py checks the two agree)
+ROBOTS = ["rx200", "panda", "ur5", "so101"]
+BOOL = ["true", "false"]
+
 ENCLAVE_ROOT = "/ocra"
 
 
@@ -60,11 +64,11 @@ def _nodes(context):
 
 def generate_launch_description():
     return LaunchDescription([
-        DeclareLaunchArgument("robot", default_value="rx200", description="built-in robot: rx200, panda, ur5, so101"),
+        DeclareLaunchArgument("robot", default_value="rx200", choices=ROBOTS, description="built-in robot: rx200, panda, ur5, so101"),
         DeclareLaunchArgument("source", default_value="oakd", description="oakd, oakd:rgb, webcam, webcam:N or a video file"),
-        DeclareLaunchArgument("preview", default_value="true", description="show the camera preview (c: calibrate again)"),
-        DeclareLaunchArgument("viz", default_value="true", description="start the rerun visualiser"),
-        DeclareLaunchArgument("security", default_value="false",
+        DeclareLaunchArgument("preview", default_value="true", choices=BOOL, description="show the camera preview (c: calibrate again)"),
+        DeclareLaunchArgument("viz", default_value="true", choices=BOOL, description="start the rerun visualiser"),
+        DeclareLaunchArgument("security", default_value="false", choices=BOOL,
                               description="true: SROS2, every node in its enclave /ocra/<executable>, strategy Enforce"),
         DeclareLaunchArgument("keystore", default_value="",
                               description="with security: the SROS2 keystore ('' = $ROS_SECURITY_KEYSTORE)"),

@@ -14,6 +14,10 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
+# the robots with a config/<robot>.yaml (tests/test_launch_files.py checks the two agree)
+ROBOTS = ["rx200", "panda", "ur5", "so101"]
+BOOL = ["true", "false"]
+
 
 def _nodes(context):
     arg = lambda name: LaunchConfiguration(name).perform(context)  # noqa: E731
@@ -34,12 +38,12 @@ def _nodes(context):
 
 def generate_launch_description():
     return LaunchDescription([
-        DeclareLaunchArgument("robot", default_value="rx200", description="built-in robot: rx200, panda, ur5, so101"),
-        DeclareLaunchArgument("input", default_value="fake", description="fake (fake_skeleton_pub) or camera (camera_tracker)"),
-        DeclareLaunchArgument("mode", default_value="arc", description="fake input: arc, demo or replay"),
+        DeclareLaunchArgument("robot", default_value="rx200", choices=ROBOTS, description="built-in robot: rx200, panda, ur5, so101"),
+        DeclareLaunchArgument("input", default_value="fake", choices=["fake", "camera"], description="fake (fake_skeleton_pub) or camera (camera_tracker)"),
+        DeclareLaunchArgument("mode", default_value="arc", choices=["arc", "demo", "replay"], description="fake input: arc, demo or replay"),
         DeclareLaunchArgument("file", default_value="", description="fake input, replay mode: the recorded file"),
         DeclareLaunchArgument("source", default_value="oakd", description="camera input: oakd, webcam, a video file"),
-        DeclareLaunchArgument("preview", default_value="false", description="camera input: show the preview window"),
-        DeclareLaunchArgument("viz", default_value="true", description="start the rerun visualiser"),
+        DeclareLaunchArgument("preview", default_value="false", choices=BOOL, description="camera input: show the preview window"),
+        DeclareLaunchArgument("viz", default_value="true", choices=BOOL, description="start the rerun visualiser"),
         OpaqueFunction(function=_nodes),
     ])

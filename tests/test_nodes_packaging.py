@@ -1,5 +1,6 @@
 """The nodes' packaging and configuration, without starting ROS: parameters, the per-robot
-YAML files, the launch files, the console scripts, the ROS-free library, the skeleton streams."""
+YAML files, the console scripts, the ROS-free library, the skeleton streams. The launch files
+are checked in tests/test_launch_files.py, the colcon build in tests/test_colcon_build.py."""
 
 from __future__ import annotations
 
@@ -8,7 +9,6 @@ import importlib.metadata
 import math
 import re
 import sys
-import types
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -96,109 +96,7 @@ def test_robot_yaml_sets_every_parameter_of_every_node(robot):
     load_robot(params["robot"])
 
 
-# ---------------------------------------------------------------------- launch files
-def _stub_launch(monkeypatch, share: Path):
-    made = []
-
-    class LaunchConfiguration:
-        def __init__(self, name):
-            self.name = name
-
-        def perform(self, context):
-            return context[self.name]
-
-    class DeclareLaunchArgument:
-        def __init__(self, name, default_value="", description=""):
-            self.name, self.default_value = name, default_value
-
-    class OpaqueFunction:
-        def __init__(self, function):
-            self.function = function
-
-    def Node(**kwargs):
-        made.append(kwargs)
-        return kwargs
-
-    mods = {
-        "launch": types.ModuleType("launch"),
-        "launch.actions": types.ModuleType("launch.actions"),
-        "launch.substitutions": types.ModuleType("launch.substitutions"),
-        "launch_ros": types.ModuleType("launch_ros"),
-        "launch_ros.actions": types.ModuleType("launch_ros.actions"),
-        "ament_index_python": types.ModuleType("ament_index_python"),
-        "ament_index_python.packages": types.ModuleType("ament_index_python.packages"),
-    }
-    mods["launch"].LaunchDescription = list
-    mods["launch.actions"].DeclareLaunchArgument = DeclareLaunchArgument
-    mods["launch.actions"].OpaqueFunction = OpaqueFunction
-    mods["launch.substitutions"].LaunchConfiguration = LaunchConfiguration
-    mods["launch_ros.actions"].Node = Node
-    mods["ament_index_python.packages"].get_package_share_directory = lambda pkg: str(share) if pkg == "ocra_torch" else None
-    for name, mod in mods.items():
-        monkeypatch.setitem(sys.modules, name, mod)
-    return made
-
-
-@pytest.mark.parametrize("launch_file", sorted(p.name for p in (REPO / "launch").glob("*.launch.py")))
-def test_launch_files_start_installed_executables_with_the_robot_yaml(launch_file, monkeypatch):
-    made = _stub_launch(monkeypatch, REPO)  # the package share folder has config/ like the repo
-    ns: dict = {}
-    exec(compile((REPO / "launch" / launch_file).read_text(), launch_file, "exec"), ns)
-    desc = ns["generate_launch_description"]()
-    args = {a.name: a.default_value for a in desc if hasattr(a, "default_value")}
-    (opaque,) = [a for a in desc if hasattr(a, "function")]
-    for robot in ROBOTS:
-        made.clear()
-        opaque.function({**args, "robot": robot})
-        assert made
-        for node in made:
-            assert node["package"] == "ocra_torch" and node["executable"] in NODES
-            params_file = node["parameters"][0]
-            assert Path(params_file) == REPO / "config" / f"{robot}.yaml" and Path(params_file).is_file()
-
-
-def _hardware_launch(monkeypatch):
-    made = _stub_launch(monkeypatch, REPO)
-    ns: dict = {}
-    exec(compile((REPO / "launch" / "hardware.launch.py").read_text(), "hardware.launch.py", "exec"), ns)
-    desc = ns["generate_launch_description"]()
-    args = {a.name: a.default_value for a in desc if hasattr(a, "default_value")}
-    (opaque,) = [a for a in desc if hasattr(a, "function")]
-    return made, args, opaque.function
-
-
-def test_hardware_launch_runs_every_node_in_its_sros2_enclave(monkeypatch, tmp_path):
-    made, args, nodes = _hardware_launch(monkeypatch)
-    assert args["security"] == "false" and args["keystore"] == ""
-    nodes(args)  # security off by default: no enclave, no security environment
-    assert made and all("ros_arguments" not in n and "additional_env" not in n for n in made)
-    for exe in ("camera_tracker", "ocra_node", "visualizer"):
-        (tmp_path / "ks" / "enclaves" / "ocra" / exe).mkdir(parents=True)
-    monkeypatch.delenv("ROS_SECURITY_KEYSTORE", raising=False)
-    made.clear()
-    nodes({**args, "security": "true", "keystore": str(tmp_path / "ks")})
-    assert {n["executable"] for n in made} == {"camera_tracker", "ocra_node", "visualizer"}
-    for n in made:
-        assert n["ros_arguments"] == ["--enclave", f"/ocra/{n['executable']}"]
-        assert n["additional_env"] == {"ROS_SECURITY_ENABLE": "true", "ROS_SECURITY_STRATEGY": "Enforce",
-                                       "ROS_SECURITY_KEYSTORE": str((tmp_path / "ks").resolve())}
-    made.clear()
-    monkeypatch.setenv("ROS_SECURITY_KEYSTORE", str(tmp_path / "ks"))  # the keystore from the environment
-    nodes({**args, "security": "true", "viz": "false"})
-    assert [n["executable"] for n in made] == ["camera_tracker", "ocra_node"] and all("--enclave" in n["ros_arguments"] for n in made)
-
-
-def test_hardware_launch_security_errors_name_the_fix(monkeypatch, tmp_path):
-    made, args, nodes = _hardware_launch(monkeypatch)
-    monkeypatch.delenv("ROS_SECURITY_KEYSTORE", raising=False)
-    with pytest.raises(ValueError, match="needs keystore:=DIR"):
-        nodes({**args, "security": "true"})
-    (tmp_path / "enclaves" / "ocra" / "ocra_node").mkdir(parents=True)
-    with pytest.raises(ValueError, match=r"no enclave /ocra/camera_tracker, /ocra/visualizer; create each with `ros2 security create_enclave"):
-        nodes({**args, "security": "true", "keystore": str(tmp_path)})
-    with pytest.raises(ValueError, match="security must be true or false"):
-        nodes({**args, "security": "yes"})
-    assert made == []
+# The launch files: tests/test_launch_files.py.
 
 
 # ---------------------------------------------------------------------- installed entry points, data files
