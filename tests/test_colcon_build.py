@@ -190,12 +190,13 @@ def test_installed_launch_files_find_the_installed_executables_and_parameter_fil
 
 # ---------------------------------------------------------------------- every installed executable starts
 # name -> (arguments, log line that shows it is up, or None: it runs to its end)
-def start_plan(config: Path, work: Path) -> dict[str, tuple[list[str], str | None]]:
+def start_plan(config: Path, work: Path, control_msgs: bool = True) -> dict[str, tuple[list[str], str | None]]:
     ros = ["--ros-args", "--params-file", str(config)]
     return {
         "ocra": (["--help"], None),
         "ocra_sim_node": (ros, "solver warmed up"),
-        "ocra_node": (ros, "solver warmed up"),
+        # without control_msgs the node warms up, then says what is missing and exits 2: run it to its end
+        "ocra_node": (ros, "solver warmed up" if control_msgs else None),
         "fake_skeleton_pub": (ros + ["-p", "mode:=arc"], "publishing arc"),
         "visualizer": (ros + ["-p", "viewer:=save", "-p", f"rrd_path:={work / 'viz.rrd'}"], "visualising"),
         "camera_tracker": (ros + ["-p", f"source:={work / 'blank.png'}", "-p", "require_calibration:=false"], "tracking the right arm"),
@@ -218,7 +219,7 @@ def driver(out_path: str, install_base: str) -> None:
     work = Path(out_path).parent
     write_png(work / "blank.png", 64, 48)
     env = sourced_env(install_base, {k: v for k, v in os.environ.items() if k not in UNDERLAY_VARS})
-    plan = start_plan(prefix / "share" / PACKAGE / "config" / "rx200.yaml", work)
+    plan = start_plan(prefix / "share" / PACKAGE / "config" / "rx200.yaml", work, importlib.util.find_spec("control_msgs") is not None)
     rec, procs = {}, {}
     for path in sorted((prefix / "lib" / PACKAGE).iterdir()):
         if path.name not in plan:
