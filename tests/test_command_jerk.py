@@ -107,27 +107,40 @@ def test_lag_finds_a_known_delay():
 
 
 # ------------------------------------------------------------------ Ruckig's profiles
-def test_position_bounds_match_dense_sampling():
-    """position_bounds (the positions a Ruckig plan reaches) against the plan sampled densely,
-    over random states (some beyond the velocity and acceleration limits, so Ruckig adds brake
-    phases), target velocities and both synchronisations. Ruckig's own position_extrema miss
-    the extrema inside constant-acceleration phases: they are off in most of these cases."""
-    rng = np.random.default_rng(1)
+V_MAX, A_MAX, J_MAX = 2.0, 5.0, 50.0  # the limits of the random plans below
+
+
+def _random_plans(seed: int, trials: int, beyond, samples: int):
+    """Random Ruckig plans of 3 joints under V_MAX / A_MAX / J_MAX: yields ``(inp, traj, p, drifts)``,
+    ``p`` the positions sampled at ``samples`` times over the plan. A state is drawn beyond the
+    limits where ``beyond(trial)`` (Ruckig then adds brake phases), else within them; odd
+    trials arrive with a target velocity (``drifts``), every third is unsynchronised."""
+    rng = np.random.default_rng(seed)
     n = 3
     rk, traj = Ruckig(n), Trajectory(n)
-    missed = 0
-    for trial in range(60):
+    for trial in range(trials):
+        out = beyond(trial)
         inp = InputParameter(n)
-        inp.max_velocity, inp.max_acceleration, inp.max_jerk = [2.0] * n, [5.0] * n, [50.0] * n
+        inp.max_velocity, inp.max_acceleration, inp.max_jerk = [V_MAX] * n, [A_MAX] * n, [J_MAX] * n
         inp.current_position = rng.uniform(-1, 1, n).tolist()
-        inp.current_velocity = rng.uniform(-2.5, 2.5, n).tolist()
-        inp.current_acceleration = rng.uniform(-6, 6, n).tolist()
+        inp.current_velocity = (rng.uniform(-2.5, 2.5, n) if out else rng.uniform(-V_MAX, V_MAX, n)).tolist()
+        inp.current_acceleration = (rng.uniform(-6, 6, n) if out else rng.uniform(-A_MAX, A_MAX, n)).tolist()
         inp.target_position = rng.uniform(-1, 1, n).tolist()
-        inp.target_velocity = rng.uniform(-1.5, 1.5, n).tolist() if trial % 2 else [0.0] * n
+        drifts = trial % 2 == 1
+        inp.target_velocity = rng.uniform(-1.5, 1.5, n).tolist() if drifts else [0.0] * n
         if trial % 3 == 0:
             inp.synchronization = Synchronization.No
         rk.calculate(inp, traj)
-        p = np.array([traj.at_time(x)[0] for x in np.linspace(0.0, traj.duration, 4001)])
+        yield inp, traj, np.array([traj.at_time(x)[0] for x in np.linspace(0.0, traj.duration, samples)]), drifts
+
+
+def test_position_bounds_match_dense_sampling():
+    """position_bounds (the positions a Ruckig plan reaches) against the plan sampled densely,
+    over random states (all beyond the velocity and acceleration limits, so Ruckig adds brake
+    phases), target velocities and both synchronisations. Ruckig's own position_extrema miss
+    the extrema inside constant-acceleration phases: they are off in most of these cases."""
+    missed = 0
+    for _, traj, p, _ in _random_plans(1, 60, lambda trial: True, 4001):
         b = np.array(position_bounds(traj))
         np.testing.assert_allclose(b[:, 0], p.min(axis=0), atol=2e-6)
         np.testing.assert_allclose(b[:, 1], p.max(axis=0), atol=2e-6)
@@ -142,26 +155,10 @@ def test_excursion_bound_holds_on_densely_sampled_plans():
     extrema by more than excursion_bound, over random states (within the limits, and beyond them
     for the brake pre-phase), targets, target velocities and both synchronisations; and the bound
     is not vacuous (the plans that miss an extremum come within a few times of it)."""
-    rng = np.random.default_rng(7)
-    n, v_max, a_max, j_max = 3, 2.0, 5.0, 50.0
-    rk, traj = Ruckig(n), Trajectory(n)
     worst = 0.0
-    for trial in range(300):
-        beyond = trial % 5 == 0
-        inp = InputParameter(n)
-        inp.max_velocity, inp.max_acceleration, inp.max_jerk = [v_max] * n, [a_max] * n, [j_max] * n
-        inp.current_position = rng.uniform(-1, 1, n).tolist()
-        inp.current_velocity = (rng.uniform(-2.5, 2.5, n) if beyond else rng.uniform(-v_max, v_max, n)).tolist()
-        inp.current_acceleration = (rng.uniform(-6, 6, n) if beyond else rng.uniform(-a_max, a_max, n)).tolist()
-        inp.target_position = rng.uniform(-1, 1, n).tolist()
-        drifts = trial % 2 == 1
-        inp.target_velocity = rng.uniform(-1.5, 1.5, n).tolist() if drifts else [0.0] * n
-        if trial % 3 == 0:
-            inp.synchronization = Synchronization.No
-        rk.calculate(inp, traj)
-        p = np.array([traj.at_time(x)[0] for x in np.linspace(0.0, traj.duration, 2001)])
+    for trial, (inp, traj, p, drifts) in enumerate(_random_plans(7, 300, lambda trial: trial % 5 == 0, 2001)):
         for i, e in enumerate(traj.position_extrema):
-            bound = excursion_bound(inp.current_velocity[i], inp.current_acceleration[i], v_max, 0.5 / j_max,
+            bound = excursion_bound(inp.current_velocity[i], inp.current_acceleration[i], V_MAX, 0.5 / J_MAX,
                                     traj.duration, drifts)
             past = max(e.min - p[:, i].min(), p[:, i].max() - e.max, 0.0)
             assert past <= bound + 1e-9, (trial, i, past, bound)

@@ -21,9 +21,6 @@ from typing import Iterable, Iterator
 
 from ocra_torch.targets.human import HumanFrames
 
-CLIP_SUFFIXES = (".bvh", ".csv", ".npz", ".mcap", ".db3")
-
-
 @dataclass(frozen=True)
 class ArmSample:
     t_s: float  # the frame's time (s): a monotonic clock for cameras, the clip's clock for files
@@ -67,6 +64,17 @@ def camera_spec(source: str) -> str:
 def open_arm_stream(source: str, side: str = "right", realtime: bool = True, calibrate: bool | None = None,
                     loop: bool = False) -> Iterable[ArmSample]:  # fmt: skip
     spec = camera_spec(source)
-    if Path(spec).suffix.lower() in CLIP_SUFFIXES or (Path(spec).is_dir() and (Path(spec) / "metadata.yaml").exists()):
+    if is_motion_clip(spec):
         return clip_stream(spec, side=side, realtime=realtime, loop=loop)
     return tracker_stream(spec, side=side, realtime=realtime, calibrate=calibrate)
+
+
+def is_motion_clip(spec: str) -> bool:
+    """``spec`` is a recorded motion clip the offline readers take (``input_kind``: BVH, CSV,
+    NPZ, a rosbag2), not a video, camera, image or the synthetic motion (the tracker's)."""
+    from ocra_torch.offline.inputs import input_kind
+
+    try:
+        return input_kind(spec) != "video"
+    except ValueError:  # no offline reader for it
+        return False
