@@ -315,6 +315,31 @@ def test_track_path_gaps_and_start(rx200):
     assert np.isnan(q[:5]).all() and np.array_equal(q[5], q_t[5])
 
 
+def test_track_path_warns_only_of_real_clips(caplog):
+    """Random targets over the so101's range, arriving with the estimated velocity: track_path's
+    unchecked fast pass leaves the limits here (it clips), so the path is tracked again with
+    every plan checked. Those discarded clips are no warning: the checked pass needs none, and
+    nothing is logged at WARNING; the commands keep every limit."""
+    from ocra_torch.command.jerk import _track
+
+    so101 = load_robot("so101", dtype=torch.float64)[0]
+    rng = np.random.default_rng(0)
+    t = np.arange(300) / 30.0
+    q_t = rng.uniform(so101.lower_np, so101.upper_np, (300, so101.dof))
+    fast = _limiter(so101, target_velocity="estimate")
+    for pl in fast._planners:
+        pl.check_positions = False
+    _track(q_t, t, fast)
+    assert fast.clipped > 0  # the case this test is about: the fast pass does clip
+    lim = _limiter(so101, target_velocity="estimate")
+    with caplog.at_level("DEBUG", logger="ocra_torch.command.jerk"):
+        q = track_path(q_t, t, lim)
+    assert lim.clipped == 0
+    assert not [r for r in caplog.records if r.levelname == "WARNING"], caplog.text
+    assert [r for r in caplog.records if r.levelname == "DEBUG"]  # the fast pass's clips, at debug
+    _assert_within_limits(so101, q, t, "so101 estimate")
+
+
 def test_bad_input_is_refused_with_a_clear_error(rx200):
     lim = _limiter(rx200)
     with pytest.raises(RuntimeError, match="reset"):

@@ -121,20 +121,19 @@ def position_bounds(traj: Trajectory, joints=None) -> list[tuple[float, float]]:
         e, pr = extrema[i], profiles[i]
         lo, hi = e.min, e.max
         v = pr.v
-        t = j = None
-        # a velocity zero inside phase k shows as a sign change across it; Ruckig covers the
-        # phases of non-zero jerk, this the phases of constant acceleration
-        for k in range(7) if min(v) < 0.0 < max(v) else ():
-            if v[k] * v[k + 1] < 0.0:
-                if j is None:
-                    t, j, a, p = pr.t, pr.j, pr.a, pr.p
-                if j[k] == 0.0 and a[k] != 0.0:
+        if min(v) < 0.0 < max(v):
+            # a velocity zero inside phase k shows as a sign change across it; Ruckig covers the
+            # phases of non-zero jerk, this the phases of constant acceleration
+            t, j, a, p = pr.t, pr.j, pr.a, pr.p
+            for k in range(7):
+                if v[k] * v[k + 1] < 0.0 and j[k] == 0.0 and a[k] != 0.0:
                     r = -v[k] / a[k]
                     if 0 < r < t[k]:
                         x = p[k] + r * (v[k] + r * a[k] / 2)
                         lo, hi = min(lo, x), max(hi, x)
         br = pr.brake  # the brake pre-phases and the drift are rare
-        if br.duration > 0:
+        br_duration = br.duration
+        if br_duration > 0:
             for T, J, A, V, P in zip(br.t, br.j, br.a, br.v, br.p):
                 if T > 0 and J == 0.0 and A != 0.0:
                     r = -V / A
@@ -142,9 +141,10 @@ def position_bounds(traj: Trajectory, joints=None) -> list[tuple[float, float]]:
                         x = P + r * (V + r * A / 2)
                         lo, hi = min(lo, x), max(hi, x)
         if v[7] != 0.0:
-            t, a, p = pr.t, pr.a, pr.p
-            drift = duration - br.duration - sum(t)
+            t = pr.t
+            drift = duration - br_duration - sum(t)
             if drift > 0:
+                a, p = pr.a, pr.p
                 x = p[7] + drift * (v[7] + drift * a[7] / 2)
                 lo, hi = min(lo, x), max(hi, x)
         out.append((lo, hi))
@@ -186,10 +186,16 @@ class _Planner:
         self._hi_tol = [float(upper[i]) + POSITION_TOL_RAD for i in self._bounded_idx]
         self._v_b = [float(v_max[i]) for i in self._bounded_idx]
         self._half_inv_j = [0.5 / float(j_max[i]) for i in self._bounded_idx]
+        self._checks = list(zip(range(len(self._bounded_idx)), self._bounded_idx, self._lo_tol, self._hi_tol, self._v_b, self._half_inv_j))
         self.ruckig, self.traj, self.plan_traj = Ruckig(n), Trajectory(n), Trajectory(n)
         self.plan_t: float | None = None  # None: no plan (after a reset or a stop)
         self.check_positions = True  # False: plans are not checked against the position limits (track_path's fast pass)
         self.inp = self._input(ControlInterface.Position, Synchronization.Time, v_max, a_max, j_max)
+        self._zero = np.zeros(n)
+        # advance's plans to rest, in order: per joint (True) unsynchronised first
+        self._rest_tries = {per: [(self._zero, None, sync) for sync in (syncs if n > 1 else syncs[:1])]
+                            for per, syncs in ((True, (Synchronization.No, Synchronization.Time)),
+                                               (False, (Synchronization.Time, Synchronization.No)))}  # fmt: skip
         self.brake_inp = self._input(ControlInterface.Velocity, Synchronization.No, v_max, a_max, j_max)
 
     def _input(self, interface, sync, v_max, a_max, j_max) -> InputParameter:
@@ -203,33 +209,41 @@ class _Planner:
         """The trajectory in ``self.traj``, planned from velocity ``v`` and acceleration ``a``,
         stays within the position limits. A joint whose Ruckig extrema lie farther inside the
         limits than :func:`excursion_bound` is within them without more (the common case: this
-        runs on every live frame); the others are checked exactly (:func:`position_bounds`)."""
+        runs on every live frame); the others are checked exactly (:func:`position_bounds`).
+        The bound is written out here (the same sums as :func:`excursion_bound`): this loop is
+        a fair share of a live frame's command."""
         traj = self.traj
         extrema, duration = traj.position_extrema, traj.duration
-        exact = []
-        for k, i in enumerate(self._bounded_idx):
+        exact = None
+        half = SPEED_SLACK * 0.5 * duration
+        full = SPEED_SLACK * duration
+        for k, i, lo, hi, v_b, hij in self._checks:
             e = extrema[i]
-            mn, mx, lo, hi = e.min, e.max, self._lo_tol[k], self._hi_tol[k]
+            mn, mx = e.min, e.max
             if mn < lo or mx > hi:
                 return False
-            reach = excursion_bound(v[i], a[i], self._v_b[k], self._half_inv_j[k], duration, drifts)
+            s0 = abs(v[i]) + a[i] * a[i] * hij
+            reach = half * v_b if (s0 <= v_b and not drifts) else full * (v_b if v_b >= s0 else s0)
             if mn - reach < lo or mx + reach > hi:
-                exact.append(k)
-        if exact:
+                if exact is None:
+                    exact = [k]
+                else:
+                    exact.append(k)
+        if exact is not None:
             for k, (mn, mx) in zip(exact, position_bounds(traj, [self._bounded_idx[k] for k in exact])):
                 if mn < self._lo_tol[k] or mx > self._hi_tol[k]:
                     return False
         return True
 
-    def plan(self, q, v, a, target, v_t, min_duration, sync) -> bool:
-        """A plan to ``target`` arriving at ``v_t`` in ``self.traj``; True when Ruckig found one
-        and it stays within the position limits."""
+    def plan(self, q, v: list[float], a: list[float], target, v_t, min_duration, sync) -> bool:
+        """A plan from ``(q, v, a)`` (``v``, ``a``: lists) to ``target`` arriving at ``v_t`` in
+        ``self.traj``; True when Ruckig found one and it stays within the position limits."""
         inp = self.inp
-        v, a = v.tolist(), a.tolist()
         inp.current_position, inp.current_velocity, inp.current_acceleration = q.tolist(), v, a
-        inp.target_position, inp.target_velocity = target.tolist(), v_t.tolist()
+        v_t = v_t.tolist()
+        inp.target_position, inp.target_velocity = target.tolist(), v_t
         inp.minimum_duration, inp.synchronization = min_duration, sync
-        return self.ruckig.calculate(inp, self.traj) in _OK and (not self.check_positions or self._within(v, a, v_t.any()))
+        return self.ruckig.calculate(inp, self.traj) in _OK and (not self.check_positions or self._within(v, a, any(v_t)))
 
     def brake(self, q, v, a) -> Trajectory:
         """The stop from ``(q, v, a)`` in ``self.traj``."""
@@ -259,12 +273,10 @@ class _Planner:
         stays within the position limits; where none does, along the plan the state is on (it
         stays within them), else along the stop (a state that cannot stop in time: the caller
         clips). ``per_joint``: the plans to rest unsynchronised first (each joint on its own)."""
-        zero = np.zeros(self.n)
-        tries = [(v_t, dt_s, Synchronization.Time)] if v_t.any() else []
-        syncs = (Synchronization.No, Synchronization.Time) if per_joint else (Synchronization.Time, Synchronization.No)
-        tries += [(zero, None, sync) for sync in (syncs if self.n > 1 else syncs[:1])]
+        tries = [(v_t, dt_s, Synchronization.Time), *self._rest_tries[per_joint]] if v_t.any() else self._rest_tries[per_joint]
+        v_l, a_l = v.tolist(), a.tolist()
         for v_try, min_dur, sync in tries:
-            if self.plan(q, v, a, target, v_try, min_dur, sync):
+            if self.plan(q, v_l, a_l, target, v_try, min_dur, sync):
                 self._take()
                 break
         else:
@@ -273,10 +285,11 @@ class _Planner:
                 self._take()
         self.plan_t += dt_s
         traj = self.plan_traj
-        p, vv, aa = (np.asarray(x, dtype=np.float64) for x in traj.at_time(self.plan_t))
+        p, vv, aa = traj.at_time(self.plan_t)
         if self.plan_t >= traj.duration:  # the plan is over: at its target velocity (rounding removed), no acceleration
-            vv, aa = np.where(np.abs(vv) < 1e-12, 0.0, vv), np.zeros(self.n)
-        return p, vv, aa
+            vv, aa = np.asarray(vv), np.zeros(self.n)
+            return np.asarray(p), np.where(np.abs(vv) < 1e-12, 0.0, vv), aa
+        return np.asarray(p), np.asarray(vv), np.asarray(aa)
 
     def forget(self) -> None:
         self.plan_t = None
@@ -428,7 +441,7 @@ class JerkLimiter:
             q = np.minimum(np.maximum(q, lo), hi)
             if far.any():
                 self.clipped += 1
-                log = _LOG.warning if self.clipped == 1 else _LOG.debug
+                log = _LOG.warning if self.clipped == 1 and self._planners[0].check_positions else _LOG.debug
                 log("jerk limiter: joints %s could not stop before their position limits; clipped (%d steps so far)",
                     np.flatnonzero(far).tolist(), self.clipped)  # fmt: skip
                 v, a = np.where(far, 0.0, v), np.where(far, 0.0, a)
@@ -486,7 +499,8 @@ def track_path(q_rad, t_s, limiter: JerkLimiter, q0_rad=None, v_rad_s=None) -> n
     """:func:`_track` in a fast pass whose plans are not checked against the position limits (the
     check costs about as much as the rest of a step); where any command of that pass lies outside
     the limits, the path is tracked again with every plan checked (the docstring of
-    :func:`_track`). Either way every command is within the limits; on the shared clips the fast
+    :func:`_track`), and the fast pass's clips are not logged as warnings (only the checked
+    pass's are: a state that really could not stop in time). Either way every command is within the limits; on the shared clips the fast
     pass holds on every clip and robot."""
     planners = limiter._planners
     for pl in planners:
