@@ -231,7 +231,7 @@ def to_dict(obj: Any) -> dict[str, Any]:
             return {f.name: conv(getattr(v, f.name)) for f in dataclasses.fields(v)}
         if isinstance(v, (tuple, list)):
             return [conv(x) for x in v]
-        if isinstance(v, dict):
+        if isinstance(v, Mapping):  # dict, and the read-only mappings of frozen configs
             return {k: conv(x) for k, x in v.items()}
         return v
 

@@ -165,7 +165,8 @@ _MODELS: dict = {}
 def _model(cfg: OfflineConfig) -> tuple:
     """``(model, robot config, seconds it took to build, or None when it was built before)``.
     Everything robot-level is done here once: the model's arm proportions (normalisation)."""
-    key = (cfg.robot, cfg.urdf, cfg.ee_link, cfg.tool_axes, cfg.device, cfg.dtype)
+    # the description's hashes too: a robot YAML or URDF edited between two runs of a worker
+    key = (cfg.robot, cfg.urdf, cfg.ee_link, cfg.tool_axes, cfg.device, cfg.dtype, settings_digest(robot_description(cfg)))
     if key in _MODELS:
         return (*_MODELS[key], None)
     from ..robots import load_robot
@@ -181,14 +182,32 @@ def _model(cfg: OfflineConfig) -> tuple:
     return model, rcfg, time.perf_counter() - t0
 
 
+def robot_description(cfg: OfflineConfig) -> dict:
+    """Content hashes of what the solutions depend on beyond the settings: the robot config as
+    loaded (its YAML's values, not its comments or layout: loss, tool axes, workspace map,
+    motion limits, links) and its URDF file, so that editing either redoes the outputs made
+    with it (``--urdf``: that file)."""
+    from ..config import to_dict
+    from ..robots import load_config
+
+    if cfg.urdf:
+        return {"urdf_sha256": fingerprint(cfg.urdf)["sha256"]}
+    rc = load_config(cfg.robot)
+    values = to_dict(rc)
+    values.pop("base_dir")  # where the YAML lies: not what it says
+    return {"config_sha256": settings_digest(values), "urdf_sha256": fingerprint(rc.urdf_path())["sha256"]}
+
+
 def _settings(cfg: OfflineConfig) -> dict:
-    """The settings a summary records (the outputs as resolved for the run)."""
+    """The settings a summary records (the outputs as resolved for the run), with the robot
+    description's content hashes (:func:`robot_description`)."""
     from .. import __version__
 
     d = asdict(cfg)
     for k in ("jobs", "threads_per_job", "ray_address", "force", "device", "debug"):
         d.pop(k)
     d["version"] = __version__
+    d["robot_description"] = robot_description(cfg)
     return d
 
 

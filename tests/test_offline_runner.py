@@ -91,6 +91,43 @@ def test_cli_run_outputs_failures_and_resume(dataset, tmp_path, capsys):
     assert [r.status for r in results] == ["done", "failed", "done"]
 
 
+def test_editing_the_robot_description_redoes_its_outputs(dataset, tmp_path):
+    """The skip-if-complete check covers the robot description, not only its name: a copy of
+    the rx200's YAML and URDF; a comment added to the YAML changes nothing (skipped), a changed
+    loss weight in it or an edited URDF redoes the input, and the summary records the hashes."""
+    import shutil
+
+    from ocra_torch.robots import BUILTIN_DIR
+
+    d, cfg = dataset
+    robot = tmp_path / "robot"
+    shutil.copytree(BUILTIN_DIR / "rx200", robot / "rx200")
+    yaml_path = robot / "arm.yaml"
+    yaml_text = (BUILTIN_DIR / "rx200.yaml").read_text()
+    yaml_path.write_text(yaml_text)
+    out = tmp_path / "out"
+    base = replace(load_offline_config(cfg), robot=str(yaml_path))
+    quiet = dict(echo=lambda *a: None, show_progress=False)
+    clip = [str(d / "a.csv")]
+    assert [r.status for r in run_batch(clip, out, base, **quiet)] == ["done"]
+    first = json.loads((out / "a" / "a.summary.json").read_text())["settings"]["robot_description"]
+    loss_first = read_npz(out / "a" / "a.npz").loss
+    assert set(first) == {"config_sha256", "urdf_sha256"}
+
+    yaml_path.write_text("# a comment only\n" + yaml_text)
+    assert [r.status for r in run_batch(clip, out, base, **quiet)] == ["skipped"]
+    yaml_path.write_text(yaml_text.replace("loss: {alpha: 0.67, beta: 0.33, gamma: 1.34}", "loss: {alpha: 0.6, beta: 0.4, gamma: 1.34}"))
+    assert [r.status for r in run_batch(clip, out, base, **quiet)] == ["done"]
+    second = json.loads((out / "a" / "a.summary.json").read_text())["settings"]["robot_description"]
+    assert second["config_sha256"] != first["config_sha256"] and second["urdf_sha256"] == first["urdf_sha256"]
+    # solved with the new weights (this process's cached model is not the old one)
+    assert not np.allclose(read_npz(out / "a" / "a.npz").loss, loss_first)
+    assert [r.status for r in run_batch(clip, out, base, **quiet)] == ["skipped"]
+    urdf = robot / "rx200" / "rx200.urdf"
+    urdf.write_text(urdf.read_text().replace("</robot>", "<!-- edited -->\n</robot>"))
+    assert [r.status for r in run_batch(clip, out, base, **quiet)] == ["done"]
+
+
 def test_recording_holds_human_chain_and_robot_for_every_frame(dataset, tmp_path):
     from ocra_torch.viz import read_rrd
 
