@@ -35,6 +35,7 @@
     target_velocity: zero  # zero (arrive at each solution at rest: closest on fast motion) | estimate (closest on slow motion); docs/solvers.md
     brake_sample_s: 0.02  # watchdog: the stop trajectory sent is sampled this often (s)
     reach_margin: 1.05  # targets farther than margin x robot reach are not solved
+    max_segment_m: 1.5  # an arm segment longer than this (m) is corrupt data: no command (raise for a robot with longer segments)
     input_filter: true  # One Euro filter + deadband on the targets: a still arm gives a still robot (docs/tracking.md)
     hypotheses: 0  # other IK branches tracked beside the warm solve (0: off; docs/solvers.md)
     torch_threads: 1  # torch CPU threads (1: fastest for one-frame solves; 0 = torch's default)

@@ -15,6 +15,7 @@ from ocra_torch.command.jerk import JerkLimitConfig
 from ocra_torch.retargeter import RetargeterConfig
 from ocra_torch.solvers.hypotheses import HypothesisConfig
 from ocra_torch.targets.filter import FilterConfig
+from ocra_torch.targets.human import ArmPlausibility
 from ocra_torch.targets.normalize import WorkspaceMap
 
 from .settings import ControlSettings
@@ -182,8 +183,13 @@ def retargeter_config(s: ControlSettings) -> RetargeterConfig:
     if not (math.isfinite(s.brake_sample_s) and s.brake_sample_s > 0):
         raise ValueError(f"parameter brake_sample_s must be a finite number > 0 s, got {s.brake_sample_s}")
     hyp = replace(HypothesisConfig(), num_hypotheses=s.hypotheses) if s.hypotheses > 0 else None
+    try:
+        plausible = ArmPlausibility(max_segment_m=s.max_segment_m)
+    except ValueError as exc:
+        raise ValueError(f"parameter max_segment_m: {exc}") from None
     return RetargeterConfig(warm_solver=s.warm_solver, stale_after_s=math.inf, command=command, reach_margin=s.reach_margin,
-                            hypotheses=hyp, filter=FilterConfig() if s.input_filter else None)  # fmt: skip
+                            hypotheses=hyp, filter=FilterConfig() if s.input_filter else None,
+                            plausibility=plausible)  # fmt: skip
 
 
 def workspace_param(text: str):

@@ -114,7 +114,7 @@ class ControlNode(Node):
     def _on_skeleton(self, msg: PoseArray) -> None:
         self.counts["received"] += 1
         try:
-            frames = pose_array_to_frames(msg, self.settings.frame_id, self.settings.side)
+            frames = pose_array_to_frames(msg, self.settings.frame_id, self.settings.side, self.rt_cfg.plausibility)
         except BadSkeleton as exc:
             self.counts["bad"] += 1
             self.get_logger().warn(f"dropped a skeleton message: {exc}", throttle_duration_sec=2.0)

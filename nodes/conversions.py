@@ -20,7 +20,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from ocra_torch.targets.human import HumanFrames
+from ocra_torch.targets.human import DEFAULT_PLAUSIBILITY, ArmPlausibility, HumanFrames
 
 SOLVE_INFO_FIELDS = (
     "ok", "loss", "eps_s", "eps_o", "eps_ee", "ee_error_m", "solve_time_s", "rate_limited", "skeleton_stamp_s",
@@ -58,8 +58,9 @@ def duration_to_s(d: Duration) -> float:
 
 
 # ---------------------------------------------------------------------- skeleton
-def pose_array_to_frames(msg: PoseArray, frame_id: str, side: str = "right") -> HumanFrames:
-    """A valid skeleton message -> one frame (batch ``()``); raises :class:`BadSkeleton` otherwise."""
+def pose_array_to_frames(msg: PoseArray, frame_id: str, side: str = "right", plausible: ArmPlausibility = DEFAULT_PLAUSIBILITY) -> HumanFrames:
+    """A valid skeleton message -> one frame (batch ``()``); raises :class:`BadSkeleton` otherwise
+    (``plausible``: the segment and position limits beyond which an arm is corrupt data)."""
     if msg.header.frame_id != frame_id:
         raise BadSkeleton(f"frame_id {msg.header.frame_id!r}, expected {frame_id!r}")
     if len(msg.poses) < 3:
@@ -68,7 +69,7 @@ def pose_array_to_frames(msg: PoseArray, frame_id: str, side: str = "right") -> 
     o = msg.poses[2].orientation
     quat = [o.x, o.y, o.z, o.w]
     frames = HumanFrames.from_arrays(p[0], p[1], p[2], quat, side=side)
-    for what, mask in frames.problems():
+    for what, mask in frames.problems(plausible):
         if bool(mask):
             raise BadSkeleton(f"the arm has {what}")
     return frames

@@ -60,6 +60,9 @@ class ControlSettings(RobotSettings, SkeletonSettings):
         "(arrives moving with the solution stream: closest on slow motion); docs/solvers.md")
     brake_sample_s: float = param(0.02, "watchdog: the stop trajectory sent is sampled this often (s)")
     reach_margin: float = param(1.05, "targets farther than margin x robot reach are not solved")
+    max_segment_m: float = param(
+        1.5, "an arm segment (in the skeleton, or of the target at robot scale) longer than this (m) is corrupt data: "
+        "no command; raise it for a robot whose segments exceed it")
     input_filter: bool = param(True, "One Euro filter + deadband on the targets: a still arm gives a still robot (docs/tracking.md)")
     hypotheses: int = param(0, "other IK branches tracked beside the warm solve; the stream moves to one that stays better (0: off; docs/solvers.md)")
     torch_threads: int = param(1, "torch CPU threads (1: fastest for one-frame solves, measured 15 ms vs 108 ms on a busy 2-core CPU; 0 = torch's default)")

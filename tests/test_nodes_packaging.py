@@ -16,6 +16,8 @@ import numpy as np
 import pytest
 import yaml
 
+from ocra_torch.targets.human import ArmPlausibility
+
 REPO = Path(__file__).resolve().parents[1]
 NODES = ("camera_tracker", "ocra_node", "ocra_sim_node", "fake_skeleton_pub", "visualizer")
 ROBOTS = ("rx200", "panda", "ur5", "so101")
@@ -216,6 +218,33 @@ def test_loss_and_retargeter_config_from_parameters():
     assert rc.hypotheses is None  # the branch search is off by default, as in the library
     assert retargeter_config(SimSettings(hypotheses=5)).hypotheses.num_hypotheses == 5
     assert rc.filter is not None and retargeter_config(SimSettings(input_filter=False)).filter is None
+    assert rc.plausibility == ArmPlausibility()  # the library's limits by default
+    assert retargeter_config(SimSettings(max_segment_m=3.0)).plausibility.max_segment_m == 3.0
+    with pytest.raises(ValueError, match="parameter max_segment_m"):
+        retargeter_config(SimSettings(max_segment_m=0.0))
+
+
+def test_max_segment_parameter_reaches_the_skeleton_check():
+    """A skeleton with a 2 m forearm (a long robot's arm, fed with normalize none) is corrupt
+    data under the default 1.5 m and a valid arm once max_segment_m is raised above it."""
+    pytest.importorskip("geometry_msgs", reason="the skeleton message needs the ros2 extra")
+    from geometry_msgs.msg import Pose, PoseArray
+
+    from ocra_torch.nodes.conversions import BadSkeleton, pose_array_to_frames
+    from ocra_torch.nodes.control import retargeter_config
+    from ocra_torch.nodes.settings import SimSettings
+
+    msg = PoseArray()
+    msg.header.frame_id = "torso"
+    for x, y, z in ((0.0, 0.0, 0.0), (0.0, 0.0, -1.2), (2.0, 0.0, -1.2)):
+        pose = Pose()
+        pose.position.x, pose.position.y, pose.position.z = x, y, z
+        pose.orientation.w = 1.0
+        msg.poses.append(pose)
+    with pytest.raises(BadSkeleton, match="implausibly long forearm"):
+        pose_array_to_frames(msg, "torso", "right", retargeter_config(SimSettings()).plausibility)
+    frames = pose_array_to_frames(msg, "torso", "right", retargeter_config(SimSettings(max_segment_m=3.0)).plausibility)
+    assert bool(frames.valid_mask(ArmPlausibility(max_segment_m=3.0)))
 
 
 def test_workspace_parameter():
