@@ -107,6 +107,10 @@ class RetargetResult:
     switched: bool = False  # the stream moved to another IK branch on this frame (a better hypothesis)
     alt_loss: float = math.nan  # loss of the best other branch tracked (NaN: no search)
     extra: dict = field(default_factory=dict)
+    # the target the frame was solved for, (13,) float64 in the packed layout
+    # (targets.human.PACKED_SLICES): after the input filter where one runs, so the loss terms and
+    # EE error above are against it; compare it with the frame given to see what the filter moved
+    target_packed: np.ndarray | None = None
 
 
 def predict_start(q_last: np.ndarray, q_before: np.ndarray, dt_now: float | None, dt_before: float | None,
@@ -312,7 +316,7 @@ class Retargeter:
         except Exception as exc:
             self.withdraw()  # a command state moved before the failure goes back
             return self._fail(f"solver error: {type(exc).__name__}: {exc}", t0, mode)
-        return self._accept(q, cmd, limited, terms, mode, t_s, t0, switched, alt_loss)
+        return self._accept(q, cmd, limited, terms, mode, t_s, t0, switched, alt_loss, tgt)
 
     def _step_dt(self, t_s: float | None) -> float:
         """The time (s) the command moves on at this frame: since the command's state (the last
@@ -392,11 +396,12 @@ class Retargeter:
             self._limiter.reset(*state)
 
     def _accept(self, q: np.ndarray, cmd: np.ndarray, limited: bool, terms, mode: str, t_s: float | None, t0: float,
-                switched: bool = False, alt_loss: float = math.nan) -> RetargetResult:  # fmt: skip
+                switched: bool, alt_loss: float, tgt: np.ndarray) -> RetargetResult:  # fmt: skip
         """Take the solution ``q`` and command ``cmd`` (with its ``terms``) as the stream's new state."""
         self._warm_prev = None if mode == "multistart" or switched else (self._warm, self._last_t)
         self._warm = q
         self._last_cmd = cmd
         if t_s is not None:
             self._last_t = self._cmd_t = t_s
-        return RetargetResult(True, "", self.joint_names, cmd, q, *terms, time.perf_counter() - t0, mode, limited, switched, alt_loss)
+        return RetargetResult(True, "", self.joint_names, cmd, q, *terms, time.perf_counter() - t0, mode, limited, switched, alt_loss,
+                              target_packed=tgt)  # fmt: skip

@@ -7,7 +7,7 @@ import torch
 from ocra_torch import native
 from ocra_torch.bench import smooth_stream
 from ocra_torch.command import JerkLimitConfig, motion_report
-from ocra_torch.targets.human import HumanFrames
+from ocra_torch.targets.human import PACKED_SLICES, HumanFrames
 from ocra_torch.loss.objective import fk_targets
 from ocra_torch.retargeter import Retargeter, RetargeterConfig
 from ocra_torch.robots import load_robot
@@ -316,6 +316,30 @@ def test_result_loss_terms_match_the_tensor_loss(rx200, stream):
             t = ocra_loss(m64, torch.from_numpy(r.q_rad), targets[k].to(dtype=torch.float64), cfg.loss)
         np.testing.assert_allclose([r.loss, r.eps_s, r.eps_o, r.eps_ee],
                                    [float(t.total), float(t.eps_s), float(t.eps_o), float(t.eps_ee)], rtol=1e-9, atol=1e-12)
+
+
+def test_result_carries_the_target_its_terms_are_against(rx200, stream):
+    """RetargetResult.target_packed is the target the frame was solved for: without the filter
+    the frame as given; with it (the default) the filtered target, which differs from the raw
+    frame on a moving stream, and the reported terms are the tensor loss at the command against
+    that target, not the raw one."""
+    from ocra_torch.loss.objective import ocra_loss
+
+    model, cfg = rx200
+    _, targets = stream
+    m64 = model.to(dtype=torch.float64)
+    raw = _run(Retargeter(model, cfg.loss, RetargeterConfig(filter=None)), targets[:8])
+    for k, r in enumerate(raw):
+        np.testing.assert_array_equal(r.target_packed, targets[k].to(dtype=torch.float64).packed())
+    moved = 0
+    for k, r in enumerate(_run(Retargeter(model, cfg.loss, RetargeterConfig()), targets[:8])):
+        sl = PACKED_SLICES
+        tgt = HumanFrames.from_arrays(*(torch.from_numpy(r.target_packed[s]) for s in sl.values()), dtype=torch.float64)
+        with torch.no_grad():
+            t = ocra_loss(m64, torch.from_numpy(r.q_rad), tgt, cfg.loss)
+        np.testing.assert_allclose(r.loss, float(t.total), rtol=1e-9, atol=1e-12)
+        moved += bool(np.abs(r.target_packed - targets[k].to(dtype=torch.float64).packed()).max() > 1e-6)
+    assert moved >= 4  # the filter did move the target on this stream
 
 
 def test_a_still_arm_gives_a_still_robot(rx200):
