@@ -207,11 +207,15 @@ def _allows_none(hint: Any) -> bool:
     return _is_union(hint) and type(None) in typing.get_args(hint)
 
 
+# libyaml's safe loader where PyYAML was built with it (about 10x faster; the same documents)
+_SAFE_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
 def load_yaml(path: str | Path) -> dict[str, Any]:
     """Read a YAML mapping, with an error that names the file when it is not one."""
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.load(path.read_text(), Loader=_SAFE_LOADER)
     except FileNotFoundError:
         raise FileNotFoundError(f"config file not found: {path}") from None
     except yaml.YAMLError as exc:

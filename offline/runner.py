@@ -182,20 +182,44 @@ def _model(cfg: OfflineConfig) -> tuple:
     return model, rcfg, time.perf_counter() - t0
 
 
+# robot_description's hashes per file, by the file's identity (path, size, modification time)
+_DESCRIPTIONS: dict = {}
+
+
+def _file_key(path) -> tuple:
+    st = os.stat(path)
+    return (str(Path(path).resolve()), st.st_size, st.st_mtime_ns)
+
+
+def _cached(key: tuple, make):
+    if key not in _DESCRIPTIONS:
+        _DESCRIPTIONS[key] = make()
+    return _DESCRIPTIONS[key]
+
+
 def robot_description(cfg: OfflineConfig) -> dict:
     """Content hashes of what the solutions depend on beyond the settings: the robot config as
     loaded (its YAML's values, not its comments or layout: loss, tool axes, workspace map,
     motion limits, links) and its URDF file, so that editing either redoes the outputs made
-    with it (``--urdf``: that file)."""
+    with it (``--urdf``: that file). Each file is read and hashed once per identity (path,
+    size, modification time): a run of many inputs pays it once."""
     from ..config import to_dict
-    from ..robots import load_config
+    from ..robots import builtin_robots, load_config
 
     if cfg.urdf:
-        return {"urdf_sha256": fingerprint(cfg.urdf)["sha256"]}
-    rc = load_config(cfg.robot)
-    values = to_dict(rc)
-    values.pop("base_dir")  # where the YAML lies: not what it says
-    return {"config_sha256": settings_digest(values), "urdf_sha256": fingerprint(rc.urdf_path())["sha256"]}
+        return {"urdf_sha256": _cached(("urdf", *_file_key(cfg.urdf)), lambda: fingerprint(cfg.urdf)["sha256"])}
+    yaml_path = builtin_robots().get(cfg.robot, cfg.robot)
+
+    def config_hash() -> tuple[str, Path]:
+        rc = load_config(cfg.robot)
+        values = to_dict(rc)
+        values.pop("base_dir")  # where the YAML lies: not what it says
+        return settings_digest(values), rc.urdf_path()
+
+    yaml_key = _file_key(yaml_path) if Path(yaml_path).is_file() else (str(yaml_path),)
+    config_sha, urdf_path = _cached(("config", *yaml_key), config_hash)
+    urdf_sha = _cached(("urdf", *_file_key(urdf_path)), lambda: fingerprint(urdf_path)["sha256"])
+    return {"config_sha256": config_sha, "urdf_sha256": urdf_sha}
 
 
 def _settings(cfg: OfflineConfig) -> dict:
