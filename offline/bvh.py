@@ -239,34 +239,51 @@ class BvhMotion:
         )
 
     # ------------------------------------------------------------------ FK
-    def local_transforms(self) -> np.ndarray:
-        """(T, J, 4, 4) each joint's transform relative to its parent, file units."""
-        T, J = self.n_frames, self.n_joints
-        out = np.zeros((T, J, 4, 4), dtype=np.float64)
+    def local_transforms(self, joints=None) -> np.ndarray:
+        """(T, J, 4, 4) each joint's transform relative to its parent, file units; ``joints``
+        (indices): only those, ``(T, len(joints), 4, 4)`` in that order."""
+        T = self.n_frames
+        joints = range(self.n_joints) if joints is None else joints
+        out = np.zeros((T, len(joints), 4, 4), dtype=np.float64)
         out[..., 3, 3] = 1.0
-        for j, (chs, start) in enumerate(zip(self.channels, self.channel_starts)):
+        for i, j in enumerate(joints):
+            chs, start = self.channels[j], self.channel_starts[j]
             t = np.broadcast_to(self.offsets[j], (T, 3)).copy()
-            R = np.broadcast_to(np.eye(3), (T, 3, 3)).copy()
+            R = None
             for k, ch in enumerate(chs):
                 v = self.values[:, start + k]
                 if ch in _POS_CHANNELS:
                     t[:, _POS_CHANNELS.index(ch)] = v
                 else:
-                    R = R @ _axis_rotation(ch[0], np.deg2rad(v))
-            out[:, j, :3, :3] = R
-            out[:, j, :3, 3] = t
+                    Rk = _axis_rotation(ch[0], np.deg2rad(v))
+                    R = Rk if R is None else R @ Rk
+            out[:, i, :3, :3] = np.eye(3) if R is None else R
+            out[:, i, :3, 3] = t
         return out
 
-    def global_transforms(self) -> np.ndarray:
-        """(T, J, 4, 4) world transform of every joint at every frame, file units.
+    def global_transforms(self, joints=None) -> np.ndarray:
+        """(T, J, 4, 4) world transform of every joint at every frame, file units; ``joints``
+        (indices): only those, ``(T, len(joints), 4, 4)`` in that order, from the transforms of
+        them and their ancestors alone (an arm of a full-body skeleton is a few of its joints).
 
         Forward kinematics ``G_j = G_parent @ L_j``, vectorised over frames.
         """
-        L = self.local_transforms()
+        if joints is None:
+            need = list(range(self.n_joints))
+        else:
+            chain: set[int] = set()
+            for j in joints:
+                while j >= 0 and j not in chain:
+                    chain.add(j)
+                    j = self.parents[j]
+            need = sorted(chain)  # a parent precedes its children in a BVH
+        L = self.local_transforms(need)
+        at = {j: i for i, j in enumerate(need)}
         G = np.empty_like(L)
-        for j, p in enumerate(self.parents):
-            G[:, j] = L[:, j] if p < 0 else G[:, p] @ L[:, j]
-        return G
+        for i, j in enumerate(need):
+            p = self.parents[j]
+            G[:, i] = L[:, i] if p < 0 else G[:, at[p]] @ L[:, i]
+        return G if joints is None else G[:, [at[j] for j in joints]]
 
 
 def _axis_rotation(axis: str, a: np.ndarray) -> np.ndarray:
@@ -509,6 +526,17 @@ def _parse_motion(lines: list[str], motion_line: int, n_ch: int, path: str) -> t
             f"({1 / hi:g} to {1 / lo:g} frames per second), got {m.group(1)!r}; fix the 'Frame Time:' line"
         )
 
+    # the common case, a well-formed block, in one call of numpy's C reader; anything it does
+    # not take as exactly n_frames x n_ch finite numbers goes through the loop below, which
+    # names the line and the fault
+    rows = [ln for ln in lines[i + 1 :] if ln.strip()]
+    if len(rows) == n_frames and n_frames > 0:
+        try:
+            values = np.loadtxt(rows, dtype=np.float64, comments=None, ndmin=2)
+        except ValueError:
+            values = None
+        if values is not None and values.shape == (n_frames, n_ch) and np.isfinite(values).all():
+            return frame_time, values
     # never more rows than lines left (a corrupt 'Frames: 10**12' must not allocate terabytes)
     values = np.empty((min(n_frames, n - i - 1), n_ch), dtype=np.float64)
     k = 0
@@ -611,9 +639,9 @@ def arm_segment_lengths(motion: BvhMotion, side: str = "right", joint_map: str |
     if motion.n_frames == 0:
         return math.nan, math.nan
     step = max(1, -(-motion.n_frames // _LENGTH_SAMPLE_FRAMES))
-    p = motion.with_values(motion.values[::step]).global_transforms()[:, :, :3, 3]
-    upper = float(np.median(np.linalg.norm(p[:, e] - p[:, s], axis=-1)))
-    fore = float(np.median(np.linalg.norm(p[:, w] - p[:, e], axis=-1)))
+    p = motion.with_values(motion.values[::step]).global_transforms([s, e, w])[:, :, :3, 3]
+    upper = float(np.median(np.linalg.norm(p[:, 1] - p[:, 0], axis=-1)))
+    fore = float(np.median(np.linalg.norm(p[:, 2] - p[:, 1], axis=-1)))
     return upper, fore
 
 
@@ -752,11 +780,13 @@ def arm_frames(
     _check_joints_present(motion, jm, list(dict.fromkeys(need)))
     idx = {k: motion.joint_index(jm[k]) for k in dict.fromkeys(need)}
 
-    G = motion.global_transforms()
-    pos = lambda k: scale * (G[:, idx[k], :3, 3] @ A.T)  # noqa: E731  (T, 3) robot axes, metres
+    order = list(dict.fromkeys(idx.values()))
+    G = motion.global_transforms(order)  # the arm's joints (and their ancestors) only
+    col = {k: order.index(j) for k, j in idx.items()}
+    pos = lambda k: scale * (G[:, col[k], :3, 3] @ A.T)  # noqa: E731  (T, 3) robot axes, metres
     s, e, h = pos(f"{side}_shoulder"), pos(f"{side}_elbow"), pos(f"{side}_wrist")
     C = hand_axes_local(motion, idx[f"{side}_wrist"], up_axis, hand_back_axis)
-    H = A @ G[:, idx[f"{side}_wrist"], :3, :3] @ C  # (T, 3, 3) hand frame in robot axes
+    H = A @ G[:, col[f"{side}_wrist"], :3, :3] @ C  # (T, 3, 3) hand frame in robot axes
 
     if body_frame == "torso":
         rs, ls = pos("right_shoulder"), pos("left_shoulder")

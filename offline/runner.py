@@ -222,25 +222,32 @@ def robot_description(cfg: OfflineConfig) -> dict:
     return {"config_sha256": config_sha, "urdf_sha256": urdf_sha}
 
 
+_SETTINGS: dict = {}  # id(cfg) -> (cfg, its settings dict): every input of a run has the one cfg
+
+
 def _settings(cfg: OfflineConfig) -> dict:
     """The settings a summary records (the outputs as resolved for the run), with the robot
-    description's content hashes (:func:`robot_description`)."""
+    description's content hashes (:func:`robot_description`). Not to be modified: the dict of
+    the config itself is made once per config (``asdict`` of the whole tree costs milliseconds)."""
     from .. import __version__
 
-    d = asdict(cfg)
-    for k in ("jobs", "threads_per_job", "ray_address", "force", "device", "debug"):
-        d.pop(k)
-    d["version"] = __version__
-    d["robot_description"] = robot_description(cfg)
-    return d
+    kept = _SETTINGS.get(id(cfg))
+    if kept is None or kept[0] is not cfg:
+        d = asdict(cfg)
+        for k in ("jobs", "threads_per_job", "ray_address", "force", "device", "debug"):
+            d.pop(k)
+        d["version"] = __version__
+        if len(_SETTINGS) > 64:  # configs of a long-lived worker: keep the latest few
+            _SETTINGS.clear()
+        kept = _SETTINGS[id(cfg)] = (cfg, d)
+    return {**kept[1], "robot_description": robot_description(cfg)}
 
 
 def _digest(cfg: OfflineConfig) -> str:
     """The settings digest: every setting of the solution, not which files are written
     (outputs.OUTPUT_SWITCHES: is_complete checks those against the files)."""
     d = _settings(cfg)
-    d["outputs"] = {k: v for k, v in d["outputs"].items() if k not in OUTPUT_SWITCHES}
-    return settings_digest(d)
+    return settings_digest({**d, "outputs": {k: v for k, v in d["outputs"].items() if k not in OUTPUT_SWITCHES}})
 
 
 def check_usable(clip: MotionClip) -> None:

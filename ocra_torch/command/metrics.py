@@ -126,12 +126,15 @@ def lag_s(q_cmd, q_ref, t_s, max_lag_s: float = 1.0, resolution_s: float | None 
     taus = np.arange(0.0, max_lag_s + 0.5 * resolution_s, resolution_s)
     cost = np.full(len(taus), np.inf)
     cont = np.zeros(qc.shape[1], dtype=bool) if continuous is None else np.asarray(continuous, dtype=bool)
+    slope = np.diff(qr, axis=0) / np.diff(tr)[:, None]  # (R-1, n) per reference interval
     for i, tau in enumerate(taus):
         ts = tc - tau
         use = (ts >= tr[0]) & (ts <= tr[-1])
         if use.sum() < 2:
             continue
-        ref = np.column_stack([np.interp(ts[use], tr, qr[:, j]) for j in range(qr.shape[1])])
+        x = ts[use]  # linear interpolation of every joint at once, np.interp's formula
+        seg = np.minimum(np.searchsorted(tr, x, side="right") - 1, len(tr) - 2)
+        ref = slope[seg] * (x - tr[seg])[:, None] + qr[seg]
         d = qc[use] - ref
         d = np.where(cont, wrap_angle(d), d)
         cost[i] = float(np.mean(np.sum(d * d, axis=1)))
