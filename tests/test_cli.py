@@ -171,3 +171,20 @@ def test_check_device_accepts_cpu():
     from ocra_torch.device import check_device
 
     assert check_device("cpu") == "cpu" and check_device(" cpu ") == "cpu"
+
+
+def test_the_cli_sets_a_passive_openmp_wait_policy_before_torch_loads():
+    """The ``ocra`` process puts OMP_WAIT_POLICY=PASSIVE in its environment before torch (and
+    with it OpenMP) is imported, unless the user set a value (which stays)."""
+    import os
+
+    code = (
+        "import os, sys; import ocra_torch.app; assert 'torch' not in sys.modules; "
+        "import ocra_torch.app.cli; print(os.environ['OMP_WAIT_POLICY'])"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "PASSIVE"
+    out = subprocess.run([sys.executable, "-c", code], env={**env, "OMP_WAIT_POLICY": "ACTIVE"}, capture_output=True,
+                         text=True, check=True)  # fmt: skip
+    assert out.stdout.strip() == "ACTIVE"

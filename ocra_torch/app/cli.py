@@ -3,10 +3,19 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from dataclasses import replace
 
-import torch
+# Before torch loads OpenMP: its worker threads sleep when a parallel region ends instead of
+# spinning. A spinning worker takes a core from the native kernels' own threads (the offline
+# branch tracks run two chains in two threads; a torch op of a few thousand elements, e.g. the
+# sine reparametrisation of the restart draws, is enough to wake torch's workers): the
+# keyframe multi-start took 6.1 ms instead of 4.0-4.5 ms, and the sequence solve of the shared
+# clips 16-20 % longer. A value set by the user wins (OMP_WAIT_POLICY=ACTIVE: spinning).
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import torch  # noqa: E402
 
 
 def int_at_least(low: int):
