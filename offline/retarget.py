@@ -36,7 +36,7 @@ from ..loss.terms import LossConfig
 from ..targets.normalize import NormalizeConfig, normalize_to_robot, within_reach
 from ..loss.objective import ee_error_m, ocra_loss
 from ..retargeter import Retargeter, RetargeterConfig
-from ..model.branches import canonical, periodic_mask
+from ..model.branches import canonical, crossable_joints, periodic_mask
 from ..model.robot import RobotModel
 from ..solvers.lbfgs import LbfgsConfig, lbfgs_multistart, resolve_backend, sweep_refine
 from ..solvers.slsqp import SlsqpConfig
@@ -201,6 +201,7 @@ def _solve_sequence(model, targets, valid, t_s, loss, cfg, progress) -> tuple[np
     v_max = model.velocity_np * scfg.command.velocity_scale
     continuous = ~model.bounded.cpu().numpy()
     periodic, lo, hi = periodic_mask(model), model.lower_np, model.upper_np  # +-2 pi joints compared modulo 2 pi
+    crossable = crossable_joints(lo, hi, periodic)
     q_prev = t_prev = None
     for s in range(0, T, cfg.chunk_frames):
         e = min(s + cfg.chunk_frames, T)
@@ -214,7 +215,10 @@ def _solve_sequence(model, targets, valid, t_s, loss, cfg, progress) -> tuple[np
             # full-turn joints: chosen in one canonical turn, then each takes the equivalent nearest the frame before
             cand_q = canonical(cand_q, periodic, lo, hi)
             q_from = None if q_prev is None else canonical(q_prev, periodic, lo, hi)
-            pick = select_path(cand_q, cand_loss, t_sel, v_max, continuous, scfg, q_from, t_prev)
+            # steps modulo 2 pi for the joints that can pass the canonical turn's edge (a UR5's
+            # +-2 pi; not a joint of one turn): two canonical values either side of it are a short
+            # step, which unwrap_path then takes
+            pick = select_path(cand_q, cand_loss, t_sel, v_max, continuous | crossable, scfg, q_from, t_prev)
             path = unwrap_path(cand_q[np.arange(len(sel)), pick], periodic, q_prev, lo, hi)
             q[sel] = path  # overlap frames are overwritten by the next chunk
             committed = np.flatnonzero(sel < e)

@@ -90,3 +90,43 @@ def test_frames_solved_alone_keep_a_full_turn_joint_continuous():
             best = min((v for v in others if model.lower_np[j] <= v <= model.upper_np[j]), key=lambda v: abs(v - out[t_i - 1, j]))
             assert abs(out[t_i, j] - out[t_i - 1, j]) <= abs(best - out[t_i - 1, j]) + 1e-9, (t_i, j)
     assert np.abs(np.diff(out[:, 0])).max() < 4.0  # no turn: at most a change of IK branch (about pi)
+
+
+def test_crossable_joints_have_half_a_turn_beyond_one():
+    """The joints whose steps the sequence selection takes modulo 2 pi: periodic ones with a range
+    of at least 3 pi (or none); a joint of exactly one turn cannot pass its edge."""
+    from ocra_torch.model.branches import crossable_joints
+
+    lo = np.array([-2 * math.pi, -math.pi, -math.inf, -1.0, -1.5 * math.pi])
+    hi = np.array([2 * math.pi, math.pi, math.inf, 1.0, 1.5 * math.pi])
+    periodic = periodic_joints(lo, hi)
+    assert periodic.tolist() == [True, True, True, False, True]
+    assert crossable_joints(lo, hi, periodic).tolist() == [True, False, True, False, True]
+    ur5, _ = load_robot("ur5")
+    # the UR5: +-2 pi everywhere but its elbow (+-pi, one turn)
+    assert crossable_joints(ur5.lower_np, ur5.upper_np, periodic_mask(ur5)).tolist() == [True, True, False, True, True, True]
+
+
+def test_the_ur5_travels_no_more_than_its_one_turn_copy_on_a_real_clip(shared_dir):
+    """Issue 13's +-2 pi target on the shared clip where the UR5 went the long way (punch, 245
+    frames): the default offline mode's joint travel is within 10 % of the one-turn copy's on the
+    same targets (it was 1.9x: duplicate lanes a turn apart in the branch tracks, and steps across
+    the canonical turn's edge costed as a whole turn), and its mean loss is no worse."""
+    from ocra_torch.bench.motion import joint_travel, pi_copy
+    from ocra_torch.offline.inputs import load_clip
+    from ocra_torch.offline.retarget import RetargetConfig, prepare_targets, retarget_targets
+
+    path = shared_dir / "motion" / "dataset-1_punch_normal_002.bvh"
+    if not path.is_file():
+        pytest.skip(f"shared motion clip not found: {path}")
+    ur5, cfg = load_robot("ur5", dtype=torch.float64)
+    copy = pi_copy("ur5")
+    clip = load_clip(path)
+    targets, valid = prepare_targets(ur5, clip.frames, RetargetConfig(), clip.t_s)
+    cont = ~ur5.bounded.numpy()
+    runs = {name: retarget_targets(m, clip.t_s, targets, valid, cfg.loss, RetargetConfig()).trajectory
+            for name, m in (("ur5", ur5), ("copy", copy))}  # fmt: skip
+    travel = {name: joint_travel(tr.q_rad, cont) for name, tr in runs.items()}
+    assert travel["ur5"] <= 1.1 * travel["copy"], travel
+    loss = {name: float(np.nanmean(tr.loss[tr.valid])) for name, tr in runs.items()}
+    assert loss["ur5"] <= loss["copy"] * 1.02, loss

@@ -39,8 +39,13 @@ def test_best_distinct_takes_the_lowest_distinct_then_copies_the_best():
     q = np.array([[0.0, 0.0], [0.0, 0.0005], [1.0, 0.0], [2.0, 0.0]])
     f = np.array([0.3, 0.1, 0.2, np.inf])
     # rows 1 (0.1) and 0 are one basin; row 3 has no finite loss: never a seed; the slot left takes the best
-    assert best_distinct(q, f, 3, np.array([True, True]), 1e-3).tolist() == [1, 2, 1]
-    assert best_distinct(q[:2], f[:2], 3, np.array([True, True]), 1e-3).tolist() == [1, 1, 1]  # one basin: the best again
+    assert best_distinct(q, f, 3, np.array([False, False]), 1e-3).tolist() == [1, 2, 1]
+    assert best_distinct(q[:2], f[:2], 3, np.array([False, False]), 1e-3).tolist() == [1, 1, 1]  # one basin: the best again
+    # a joint compared modulo 2 pi (continuous, or a range of a full turn): q and q + 2 pi are one pose
+    q2 = np.array([[0.5, 0.0], [0.5 + 2 * np.pi, 0.0], [1.0, 0.0]])
+    f2 = np.array([0.1, 0.2, 0.3])
+    assert best_distinct(q2, f2, 2, np.array([True, False]), 1e-3).tolist() == [0, 2]
+    assert best_distinct(q2, f2, 2, np.array([False, False]), 1e-3).tolist() == [0, 1]
 
 
 @needs_native

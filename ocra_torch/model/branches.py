@@ -28,6 +28,18 @@ def periodic_joints(lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
         return ~np.isfinite(lo) | ~np.isfinite(hi) | (hi - lo >= TWO_PI - _SPAN_TOL)
 
 
+def crossable_joints(lower: np.ndarray, upper: np.ndarray, periodic: np.ndarray) -> np.ndarray:
+    """``(dof,)`` bool: the ``periodic`` joints whose range exceeds one turn by at least half a turn
+    (no limits, or ``upper - lower >= 3 pi``, like the UR5's +-2 pi): a path along them can pass
+    the edge of the canonical turn (:func:`canonical`) either way, so a step between two canonical
+    values is the short one modulo 2 pi. A joint of exactly one turn (a range of 2 pi) cannot: its
+    two edges are one pose but a limit apart, and a step across is the whole turn."""
+    lo, hi = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        free = ~np.isfinite(lo) | ~np.isfinite(hi) | (hi - lo >= 1.5 * TWO_PI - _SPAN_TOL)
+    return np.asarray(periodic, dtype=bool) & free
+
+
 def wrap_angle(d):
     """``d`` into ``[-pi, pi)``."""
     return (d + math.pi) % TWO_PI - math.pi

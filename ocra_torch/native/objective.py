@@ -181,15 +181,17 @@ class NativeObjective:
 
     def track(
         self, tgt: np.ndarray, z: np.ndarray, f: np.ndarray, jobs: np.ndarray, z_pool: np.ndarray, warm_cfg, seed_cfg,
-        reseed: int, dup_tol: float, cursors: np.ndarray,
+        reseed: int, dup_tol: float, cursors: np.ndarray, wrap: np.ndarray,
     ) -> int:  # fmt: skip
         """Branch tracks along a sequence, in place (``ocra_track`` in csrc/lbfgs.c): ``z`` (T, C, K, dof)
         sine variables and losses ``f`` (T, C, K); each job ``(first, last, column)`` of ``jobs``
         (J, 3) follows the K solved seeds of row ``first`` of its column to row ``last``, every frame
         warm-started from the one before (``warm_cfg``); up to ``reseed`` lanes per job and frame that
         duplicate another start afresh from the random starts ``z_pool`` (P, dof), each job in turn
-        from its own entry of ``cursors`` (J,) int32, advanced in place (``seed_cfg``). The jobs must
-        not write the same rows of one column. Returns the number of lanes started afresh."""
+        from its own entry of ``cursors`` (J,) int32, advanced in place (``seed_cfg``); two lanes
+        are duplicates within ``dup_tol`` (max over the joints, those of ``wrap`` (dof,) bool
+        modulo 2 pi). The jobs must not write the same rows of one column. Returns the number of
+        lanes started afresh."""
         tgt = _f64(tgt)
         T, C, K, n = z.shape
         if not (z.flags.c_contiguous and z.dtype == np.float64 and f.shape == (T, C, K) and f.flags.c_contiguous):
@@ -200,8 +202,10 @@ class NativeObjective:
         pool = _f64(z_pool).reshape(-1, n)
         ipw, dpw = lbfgs_params(warm_cfg)
         ips, dps = lbfgs_params(seed_cfg)
+        wrap_i = np.ascontiguousarray(np.asarray(wrap, dtype=bool).reshape(n), dtype=np.int32)
         fresh = self._lib.ocra_track(self._robot, T, C, K, len(jobs), iptr(jobs), dptr(tgt), dptr(z), dptr(f), dptr(pool), len(pool),
-                                     iptr(cursors), int(reseed), float(dup_tol), iptr(ipw), dptr(dpw), iptr(ips), dptr(dps))  # fmt: skip
+                                     iptr(cursors), int(reseed), float(dup_tol), iptr(wrap_i), iptr(ipw), dptr(dpw), iptr(ips),
+                                     dptr(dps))  # fmt: skip
         if fresh < 0:
             raise ValueError(f"ocra_track: a job outside the {T} frames / {C} columns, or {K} lanes > the kernel's MAXK (64)")
         return int(fresh)

@@ -23,7 +23,7 @@ import torch
 
 from .. import native
 from ..loss.terms import LossConfig
-from ..model.branches import wrap_angle
+from ..model.branches import periodic_mask, wrap_angle
 from ..model.robot import RobotModel
 from ..targets.human import HumanFrames
 from .lbfgs import LbfgsConfig, lbfgs_multistart, resolve_backend
@@ -98,7 +98,9 @@ def branch_candidates(
         warm = torch.as_tensor(warm_first, **kw).expand(len(keys), -1)
     res = lbfgs_multistart(m64, tg64[torch.as_tensor(keys)], loss, multistart, warm=warm, return_all=True)
     q_all, f_all = res.q_all.numpy(), res.loss_all.numpy()
-    bounded = m64.bounded.numpy()
+    # compared modulo 2 pi in the duplicate tests: continuous joints and those whose range spans a
+    # full turn (a +-2 pi UR joint's q and q + 2 pi are one pose: two lanes there are one branch)
+    wrap = ~m64.bounded.numpy() | periodic_mask(m64)
     rp = Reparam(m64)
     z = np.zeros((T, 2, 2 * K, n))
     f = np.full((T, 2, 2 * K), np.inf)
@@ -115,12 +117,12 @@ def branch_candidates(
         """Row ``row`` of column ``col``: the best distinct lanes that arrived there (none at the
         chain's start), as they are, then keyframe ``key``'s best distinct solutions, moved off any
         limit they sit on (``START_MARGIN``: else a joint there could never move) and scored there."""
-        pick = best_distinct(q_all[key], f_all[key], 2 * K if first else K, bounded, cfg.dup_tol_rad)
+        pick = best_distinct(q_all[key], f_all[key], 2 * K if first else K, wrap, cfg.dup_tol_rad)
         z_key = rp.z(q_all[key][pick], START_MARGIN)
         f_key = obj.loss_terms(q_of(z_key), tgt[row])[:, 0]
         f_key = np.where(np.isfinite(f_key), f_key, np.inf)
         if not first:
-            keep = best_distinct(q_of(z[row, col]), f[row, col], K, bounded, cfg.dup_tol_rad)
+            keep = best_distinct(q_of(z[row, col]), f[row, col], K, wrap, cfg.dup_tol_rad)
             z_key, f_key = np.concatenate([z[row, col][keep], z_key]), np.concatenate([f[row, col][keep], f_key])
         z[row, col] = z_key
         f[row, col] = f_key
@@ -132,7 +134,7 @@ def branch_candidates(
         for i, k in zip(order[:-1], order[1:]):
             a, b = int(keys[i]), int(keys[k])
             job = np.array([[a, b, col]], dtype=np.int32)
-            fresh[col] += obj.track(tgt, z, f, job, z_pool, cfg.warm, cfg.seed, cfg.reseed_per_frame, cfg.dup_tol_rad, cursor)
+            fresh[col] += obj.track(tgt, z, f, job, z_pool, cfg.warm, cfg.seed, cfg.reseed_per_frame, cfg.dup_tol_rad, cursor, wrap)
             seed_row(b, k, col, False)
 
     if T > 1:
@@ -143,16 +145,17 @@ def branch_candidates(
     return q, np.where(np.isfinite(f), f, np.inf).reshape(T, 4 * K), sum(fresh)
 
 
-def best_distinct(q_rad: np.ndarray, loss: np.ndarray, k: int, bounded: np.ndarray, tol: float) -> np.ndarray:
+def best_distinct(q_rad: np.ndarray, loss: np.ndarray, k: int, wrap: np.ndarray, tol: float) -> np.ndarray:
     """Indices ``(k,)`` into ``q_rad`` (M, dof) of its ``k`` lowest-loss configurations that are
-    pairwise more than ``tol`` apart (max over the joints; continuous joints modulo 2 pi), then
+    pairwise more than ``tol`` apart (max over the joints; the joints of ``wrap`` (dof,) bool
+    modulo 2 pi: continuous ones, and those whose range spans a full turn), then
     (where fewer are distinct) of the best again. Greedy in order of loss: a configuration is
     taken unless its loss is not finite or it lies within ``tol`` of one taken before."""
     order = np.argsort(np.where(np.isfinite(loss), loss, np.inf), kind="stable")
     q, finite = q_rad[order], np.isfinite(loss[order]).tolist()
     d = q[:, None, :] - q[None, :, :]  # all pairs at once: M is a few dozen
-    if not bounded.all():
-        d = np.where(bounded, d, wrap_angle(d))
+    if wrap.any():
+        d = np.where(wrap, wrap_angle(d), d)
     close = (np.abs(d).max(axis=-1) <= tol).tolist()
     taken: list[int] = []
     for i in range(len(order)):

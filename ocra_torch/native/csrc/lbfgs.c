@@ -350,7 +350,8 @@ OCRA_API void ocra_warm_step(const Robot* R, const double* tgt, const double* li
    lanes start from the frame before's solutions (their last step repeated once a lane moves on
    continuously) with that lane's L-BFGS curvature memory, so a lane follows one IK branch
    through the motion at a few iterations a frame. A lane whose joint values lie within dup_tol
-   (max |dq|, continuous joints modulo 2 pi) of a lower lane's of its job at the frame before is
+   (max |dq|; the joints flagged in wrap, the continuous ones and those whose range spans a full
+   turn, modulo 2 pi: q and q + 2 pi are one pose) of a lower lane's of its job at the frame before is
    a duplicate (two lanes in one basin): up to `reseed` duplicates per job and frame, and every
    lane with a non-finite loss, start afresh (no memory) from the next of the P random starts zr
    (P x n, used in turn) with the seed parameters (ip_seed, dp_seed); the other duplicates take
@@ -383,7 +384,7 @@ static LbfgsMemory memory_new(int K, int M, int n) {
 static void memory_free(LbfgsMemory* m) { free(m->S); free(m->Y); free(m->rho); free(m->gam); free(m->head); }
 
 OCRA_API int ocra_track(const Robot* R, int T, int C, int K, int J, const int* jobs, const double* tgt, double* z, double* f,
-                        const double* zr, int P, int* cursors, int reseed, double dup_tol, const int* ip_warm,
+                        const double* zr, int P, int* cursors, int reseed, double dup_tol, const int* wrap, const int* ip_warm,
                         const double* dp_warm, const int* ip_seed, const double* dp_seed) {
     LbfgsParams Pw = lbfgs_params(ip_warm, dp_warm), Ps = lbfgs_params(ip_seed, dp_seed);
     const int n = R->dof, M = Pw.M, L = J * K;
@@ -429,7 +430,7 @@ OCRA_API int ocra_track(const Robot* R, int T, int C, int K, int J, const int* j
                     if (src[base + k] != k) continue;  /* compare with original lanes only */
                     for (j = 0; j < n; j++) {
                         double dq = q[l * n + j] - q[k * n + j];
-                        if (!R->bounded[j]) dq = remainder(dq, 6.283185307179586476925);
+                        if (wrap[j]) dq = remainder(dq, 6.283185307179586476925);
                         dq = fabs(dq);
                         if (dq > dmax) dmax = dq;
                     }
