@@ -13,8 +13,11 @@ timing (the jerk-limited tracking at the clip's clock, or the time-optimal retim
 ``offline.retarget``'s last step.
 
 Periodic joints (continuous ones, and revolute joints whose range spans 2 pi or more, like the
-UR5's +-2 pi: ``model.branches``) are selected in one canonical turn, and along the path each
-takes, of its equivalent values within the limits, the one nearest the frame before.
+UR5's +-2 pi: ``model.branches``) are selected in one canonical turn, a step of those that can
+pass the turn's edge (``crossable_joints``: half a turn of range or more beyond one) costed
+modulo 2 pi, and along the path each takes, of its equivalent values within the limits, the
+one nearest the frame before. The branch tracks compare them modulo 2 pi too (lanes a turn
+apart are one branch).
 Frames without a target (NaN) are gaps: the step across a gap may take the gap's time.
 """
 
