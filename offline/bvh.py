@@ -246,8 +246,9 @@ class BvhMotion:
         joints = range(self.n_joints) if joints is None else joints
         out = np.zeros((T, len(joints), 4, 4), dtype=np.float64)
         out[..., 3, 3] = 1.0
+        starts = self.channel_starts  # computed per access: once here
         for i, j in enumerate(joints):
-            chs, start = self.channels[j], self.channel_starts[j]
+            chs, start = self.channels[j], starts[j]
             t = np.broadcast_to(self.offsets[j], (T, 3)).copy()
             R = None
             for k, ch in enumerate(chs):
