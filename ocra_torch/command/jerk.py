@@ -191,9 +191,9 @@ class _Planner:
         self.plan_t: float | None = None  # None: no plan (after a reset or a stop)
         self.check_positions = True  # False: plans are not checked against the position limits (track_path's fast pass)
         self.inp = self._input(ControlInterface.Position, Synchronization.Time, v_max, a_max, j_max)
-        self._zero = np.zeros(n)
+        zero = np.zeros(n)
         # advance's plans to rest, in order: per joint (True) unsynchronised first
-        self._rest_tries = {per: [(self._zero, None, sync) for sync in (syncs if n > 1 else syncs[:1])]
+        self._rest_tries = {per: [(zero, None, sync) for sync in (syncs if n > 1 else syncs[:1])]
                             for per, syncs in ((True, (Synchronization.No, Synchronization.Time)),
                                                (False, (Synchronization.Time, Synchronization.No)))}  # fmt: skip
         self.brake_inp = self._input(ControlInterface.Velocity, Synchronization.No, v_max, a_max, j_max)
@@ -209,27 +209,19 @@ class _Planner:
         """The trajectory in ``self.traj``, planned from velocity ``v`` and acceleration ``a``,
         stays within the position limits. A joint whose Ruckig extrema lie farther inside the
         limits than :func:`excursion_bound` is within them without more (the common case: this
-        runs on every live frame); the others are checked exactly (:func:`position_bounds`).
-        The bound is written out here (the same sums as :func:`excursion_bound`): this loop is
-        a fair share of a live frame's command."""
+        runs on every live frame); the others are checked exactly (:func:`position_bounds`)."""
         traj = self.traj
         extrema, duration = traj.position_extrema, traj.duration
-        exact = None
-        half = SPEED_SLACK * 0.5 * duration
-        full = SPEED_SLACK * duration
+        exact = []
         for k, i, lo, hi, v_b, hij in self._checks:
             e = extrema[i]
             mn, mx = e.min, e.max
             if mn < lo or mx > hi:
                 return False
-            s0 = abs(v[i]) + a[i] * a[i] * hij
-            reach = half * v_b if (s0 <= v_b and not drifts) else full * (v_b if v_b >= s0 else s0)
+            reach = excursion_bound(v[i], a[i], v_b, hij, duration, drifts)
             if mn - reach < lo or mx + reach > hi:
-                if exact is None:
-                    exact = [k]
-                else:
-                    exact.append(k)
-        if exact is not None:
+                exact.append(k)
+        if exact:
             for k, (mn, mx) in zip(exact, position_bounds(traj, [self._bounded_idx[k] for k in exact])):
                 if mn < self._lo_tol[k] or mx > self._hi_tol[k]:
                     return False
