@@ -204,20 +204,19 @@ def robot_description(cfg: OfflineConfig) -> dict:
     with it (``--urdf``: that file). Each file is read and hashed once per identity (path,
     size, modification time): a run of many inputs pays it once."""
     from ..config import to_dict
-    from ..robots import builtin_robots, load_config
+    from ..robots import config_path, load_config
 
     if cfg.urdf:
         return {"urdf_sha256": _cached(("urdf", *_file_key(cfg.urdf)), lambda: fingerprint(cfg.urdf)["sha256"])}
-    yaml_path = builtin_robots().get(cfg.robot, cfg.robot)
+    yaml_path = config_path(cfg.robot)
 
     def config_hash() -> tuple[str, Path]:
-        rc = load_config(cfg.robot)
+        rc = load_config(yaml_path)
         values = to_dict(rc)
         values.pop("base_dir")  # where the YAML lies: not what it says
         return settings_digest(values), rc.urdf_path()
 
-    yaml_key = _file_key(yaml_path) if Path(yaml_path).is_file() else (str(yaml_path),)
-    config_sha, urdf_path = _cached(("config", *yaml_key), config_hash)
+    config_sha, urdf_path = _cached(("config", *_file_key(yaml_path)), config_hash)
     urdf_sha = _cached(("urdf", *_file_key(urdf_path)), lambda: fingerprint(urdf_path)["sha256"])
     return {"config_sha256": config_sha, "urdf_sha256": urdf_sha}
 

@@ -115,18 +115,23 @@ def builtin_robots() -> dict[str, Path]:
     return {p.stem: p for p in sorted(BUILTIN_DIR.glob("*.yaml"))}
 
 
-def load_config(source: str | Path) -> RobotConfig:
-    """A RobotConfig from a built-in name or a YAML file path."""
+def config_path(source: str | Path) -> Path:
+    """The YAML file of a built-in robot name or a YAML file path; ValueError naming the choices."""
     builtins = builtin_robots()
     if isinstance(source, str) and source in builtins:
-        path = builtins[source]
-    else:
-        path = Path(source)
-        if not path.is_file():
-            raise ValueError(
-                f"unknown robot {str(source)!r}: not a built-in ({', '.join(builtins)}) and not a YAML file; "
-                "for another arm pass its URDF path and EE link (--urdf PATH --ee LINK)"
-            )
+        return builtins[source]
+    path = Path(source)
+    if not path.is_file():
+        raise ValueError(
+            f"unknown robot {str(source)!r}: not a built-in ({', '.join(builtins)}) and not a YAML file; "
+            "for another arm pass its URDF path and EE link (--urdf PATH --ee LINK)"
+        )
+    return path
+
+
+def load_config(source: str | Path) -> RobotConfig:
+    """A RobotConfig from a built-in name or a YAML file path."""
+    path = config_path(source)
     data = load_yaml(path)
     data.setdefault("name", path.stem)
     if data.get("chain_presets") is None:
