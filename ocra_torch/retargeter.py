@@ -305,7 +305,7 @@ class Retargeter:
                     if switched:  # another branch stayed better: the stream moves there
                         q = nearest_equivalent(h.q_rad, q_in, self._periodic, self._lo, self._hi)
                         self._warm_prev = None  # no velocity carries over into the new branch
-            if not np.all(np.isfinite(q)):
+            if not all(map(math.isfinite, q.tolist())):  # (dof,): cheaper than numpy's reduction
                 return self._fail("solver: non-finite solution", t0, mode)
             q = self._clip(q)
             cmd, limited = self._command(q, dt, jump=switched or mode == "multistart", stale=stale)
@@ -347,7 +347,7 @@ class Retargeter:
                 return q, False
             self._limiter.reset(self._last_cmd)
         cmd = self._limiter.step(q, dt, v_target=np.zeros(len(q)) if jump else None)
-        if np.all(np.abs(cmd - q) <= SAME_RAD):
+        if all(abs(d) <= SAME_RAD for d in (cmd - q).tolist()):  # NaN: False, as np.all would
             return q, False
         return cmd, True
 

@@ -167,6 +167,11 @@ def excursion_bound(v0: float, a0: float, v_max: float, half_inv_jerk: float, du
     return SPEED_SLACK * (v_max if v_max >= s0 else s0) * duration
 
 
+def _any(x: np.ndarray) -> bool:
+    """``x.any()`` for a vector of a few joints (numpy's reduction costs several times more there)."""
+    return any(x.tolist())
+
+
 def _as_vector(x, n: int, what: str) -> np.ndarray:
     v = np.asarray(x, dtype=np.float64).reshape(-1)
     if v.shape != (n,):
@@ -265,7 +270,7 @@ class _Planner:
         stays within the position limits; where none does, along the plan the state is on (it
         stays within them), else along the stop (a state that cannot stop in time: the caller
         clips). ``per_joint``: the plans to rest unsynchronised first (each joint on its own)."""
-        tries = [(v_t, dt_s, Synchronization.Time), *self._rest_tries[per_joint]] if v_t.any() else self._rest_tries[per_joint]
+        tries = [(v_t, dt_s, Synchronization.Time), *self._rest_tries[per_joint]] if _any(v_t) else self._rest_tries[per_joint]
         v_l, a_l = v.tolist(), a.tolist()
         for v_try, min_dur, sync in tries:
             if self.plan(q, v_l, a_l, target, v_try, min_dur, sync):
@@ -312,6 +317,7 @@ class JerkLimiter:
         self.periodic = np.zeros(n, dtype=bool) if periodic is None else _as_vector(periodic, n, "periodic").astype(bool)
         self._any_periodic = bool(self.periodic.any())
         self._bounded = np.isfinite(lo) & np.isfinite(hi)
+        self._lower_list, self._upper_list = lo.tolist(), hi.tolist()  # for the per-step limit test
         self.clipped = 0  # steps whose state had to be clipped into the position limits (module docstring)
         self._all = _Planner(lo, hi, self.v_max, self.a_max, self.j_max)
         s = [slice(i, i + 1) for i in range(n)]
@@ -350,7 +356,7 @@ class JerkLimiter:
 
     @property
     def at_rest(self) -> bool:
-        return bool(not self._v.any() and not self._a.any())
+        return not (_any(self._v) or _any(self._a))
 
     def reset(self, q_rad, v=None, a=None) -> None:
         """Start at ``q_rad`` (clipped into the position limits) with velocity ``v`` and
@@ -383,7 +389,7 @@ class JerkLimiter:
         if not (math.isfinite(dt_s) and dt_s >= 0):
             raise ValueError(f"dt_s must be a finite number >= 0, got {dt_s}")
         target = _as_vector(q_target_rad, self.dof, "q_target_rad")
-        if not np.isfinite(target).all():
+        if not all(map(math.isfinite, target.tolist())):
             raise ValueError("JerkLimiter.step: the target must be finite (got NaN or inf)")
         target = np.minimum(np.maximum(target, self.lower), self.upper)
         if self._any_periodic:
@@ -400,7 +406,7 @@ class JerkLimiter:
             self._last_target = target
         if dt_s == 0.0:
             return self._q.copy()
-        on_joints = bool(self._per_joint) and bool(v_t.any())
+        on_joints = bool(self._per_joint) and _any(v_t)
         if on_joints != self._on_joints:  # the other planners' plans are not the state's any more
             for pl in self._planners:
                 pl.forget()
@@ -428,7 +434,7 @@ class JerkLimiter:
         rounding (a state that could not stop in time) that joint's velocity and acceleration
         are set to zero."""
         lo, hi = self.lower, self.upper
-        if ((q < lo) | (q > hi)).any():
+        if any(x < l or x > h for x, l, h in zip(q.tolist(), self._lower_list, self._upper_list)):
             far = (q < lo - POSITION_TOL_RAD) | (q > hi + POSITION_TOL_RAD)
             q = np.minimum(np.maximum(q, lo), hi)
             if far.any():
