@@ -36,7 +36,10 @@ Metrics per clip, robot and method (``frame_metrics``; medians over the clip's f
   continuous joints unwrapped first), rad/s^3;
 - worse than best: the share of frames whose loss (the robot's loss, the product's exact
   kind, also for the reference) exceeds the per-frame best on the same targets by more than
-  ``worse_tol`` (1e-4);
+  ``worse_tol`` (1e-4); for the live run both the commands' share and that of the solver's
+  solutions (``RetargetResult.q_solution_rad``, before the jerk-limited command generator moves
+  the command toward them): the first counts the generator's lag too, the second only the
+  branch the warm solve is on;
 - velocity violations: steps between consecutive commands faster than the URDF limit;
 - joint travel: sum over joints and steps of ``|dq|`` (continuous joints modulo 2 pi; a
   +-2 pi joint's long way round counts in full), rad;
@@ -199,6 +202,7 @@ class FrameMetrics:
     approach_deg: np.ndarray
     at_limit: np.ndarray  # bool
     worse: np.ndarray  # bool: loss above the per-frame best by more than the tolerance
+    solution_worse: np.ndarray  # bool, live only (else empty): the same for the solver's solution, before the command generator
     jerk_sq_sum: float
     jerk_n: int
     velocity_violations: int
@@ -215,7 +219,7 @@ class FrameMetrics:
         for p in parts:
             for k, v in p.extra.items():
                 extra[k] = extra.get(k, 0) + v
-        arrays = ("ee_m", "upper_cos", "fore_cos", "orientation_deg", "approach_deg", "at_limit", "worse")
+        arrays = ("ee_m", "upper_cos", "fore_cos", "orientation_deg", "approach_deg", "at_limit", "worse", "solution_worse")
         sums = ("jerk_sq_sum", "jerk_n", "velocity_violations", "joint_travel_rad", "solve_s", "frames")
         return FrameMetrics(**{a: cat(a) for a in arrays}, **{s: total(s) for s in sums}, extra=extra)
 
@@ -238,6 +242,7 @@ class FrameMetrics:
             "at_limit_share": float(self.at_limit.mean()) if self.at_limit.size else math.nan,
             "jerk_rms": math.sqrt(self.jerk_sq_sum / self.jerk_n) if self.jerk_n else math.nan,
             "worse_share": float(self.worse.mean()) if self.worse.size else math.nan,
+            "solution_worse_share": float(self.solution_worse.mean()) if self.solution_worse.size else math.nan,
             "velocity_violations": int(self.velocity_violations),
             "joint_travel_rad": float(self.joint_travel_rad),
             "frames_per_s": self.frames / self.solve_s if self.solve_s > 0 else math.inf,
@@ -247,11 +252,12 @@ class FrameMetrics:
 
 def frame_metrics(model: RobotModel, q_rad: np.ndarray, t_s: np.ndarray, targets: HumanFrames, loss: LossConfig,
                   best_loss: np.ndarray, solve_s: float, worse_tol: float = 1e-4, q_cmd_rad: np.ndarray | None = None,
-                  extra: dict | None = None) -> FrameMetrics:  # fmt: skip
+                  extra: dict | None = None, q_solution_rad: np.ndarray | None = None) -> FrameMetrics:  # fmt: skip
     """The metrics of a joint trajectory ``q_rad`` ``(T, dof)`` (NaN rows: no answer) on ``targets``
     at times ``t_s``. ``best_loss`` ``(T,)``: the per-frame best on these targets. ``q_cmd_rad``:
     the commands as sent (NaN where none) for the velocity check, when ``q_rad`` holds the last
-    command over refused frames."""
+    command over refused frames. ``q_solution_rad``: the solver's solutions (live; NaN where
+    none), judged against ``best_loss`` as well (``solution_worse``, over the frames that have one)."""
     ok = np.isfinite(q_rad).all(axis=1) & np.isfinite(targets.packed()).all(axis=1)
     q = np.where(ok[:, None], q_rad, np.nan)
     sel = np.flatnonzero(ok)
@@ -264,10 +270,15 @@ def frame_metrics(model: RobotModel, q_rad: np.ndarray, t_s: np.ndarray, targets
     continuous = ~model.bounded.cpu().numpy()
     js, jn = jerk_sq(q, t_s, continuous)
     q_v = q if q_cmd_rad is None else q_cmd_rad
+    sol_worse = np.zeros(0, dtype=bool)
+    if q_solution_rad is not None:
+        has = np.flatnonzero(np.isfinite(q_solution_rad).all(axis=1) & np.isfinite(targets.packed()).all(axis=1))
+        if len(has):
+            sol_worse = frame_losses(model, q_solution_rad[has], targets[torch.as_tensor(has)], loss) > best_loss[has] + worse_tol
     return FrameMetrics(
         ee_m=e["ee_m"], upper_cos=g["upper_cos"], fore_cos=g["fore_cos"], orientation_deg=e["orientation_deg"],
         approach_deg=g["approach_deg"], at_limit=at_limit(q[sel], model.lower_np, model.upper_np),
-        worse=f > best_loss[sel] + worse_tol, jerk_sq_sum=js, jerk_n=jn,
+        worse=f > best_loss[sel] + worse_tol, solution_worse=sol_worse, jerk_sq_sum=js, jerk_n=jn,
         velocity_violations=int(velocity_violations(q_v, t_s, model.velocity_np, continuous).sum()),
         joint_travel_rad=joint_travel(q, continuous), solve_s=solve_s, frames=len(t_s), extra=dict(extra or {}),
     )  # fmt: skip
@@ -280,6 +291,7 @@ class Run:
     solve_s: float
     q_cmd_rad: np.ndarray | None = None  # live: the commands as sent (NaN where none)
     extra: dict = field(default_factory=dict)
+    q_solution_rad: np.ndarray | None = None  # live: the solver's solutions (NaN where none)
 
 
 def run_best(model: RobotModel, targets: HumanFrames, valid: np.ndarray, loss: LossConfig, cfg: MotionBenchConfig) -> tuple[Run, np.ndarray]:
@@ -315,19 +327,21 @@ def live_inputs(model: RobotModel, frames: HumanFrames, t_s: np.ndarray, prepare
 
 def run_live(model: RobotModel, loss: LossConfig, t_s: np.ndarray, targets: HumanFrames, rcfg: RetargeterConfig = RetargeterConfig()) -> Run:
     """The ``Retargeter`` (defaults) frame by frame at ``t_s``: ``q_rad`` holds the last command
-    over frames it refuses (NaN before the first), ``q_cmd_rad`` the commands as sent."""
+    over frames it refuses (NaN before the first), ``q_cmd_rad`` the commands as sent,
+    ``q_solution_rad`` the solutions they were moved toward."""
     rt = Retargeter(model, loss, rcfg)
     rt.warm_up()
     tg = targets.to(dtype=torch.float64, device="cpu")
     T = len(t_s)
     q_cmd = np.full((T, model.dof), np.nan)
+    q_sol = np.full((T, model.dof), np.nan)
     switches, solve_s = 0, 0.0
     for k in range(T):
         t0 = time.perf_counter()
         r = rt.solve(tg[k], float(t_s[k]))
         solve_s += time.perf_counter() - t0
         if r.ok:
-            q_cmd[k] = r.q_rad
+            q_cmd[k], q_sol[k] = r.q_rad, r.q_solution_rad
         switches += int(r.switched)
     held = q_cmd.copy()
     for k in range(1, T):
@@ -335,7 +349,7 @@ def run_live(model: RobotModel, loss: LossConfig, t_s: np.ndarray, targets: Huma
             held[k] = held[k - 1]
     extra = {"no_command": int((~np.isfinite(q_cmd).all(axis=1)).sum())}
     extra["switches"] = switches
-    return Run(held, solve_s, q_cmd, extra)
+    return Run(held, solve_s, q_cmd, extra, q_sol)
 
 
 def run_offline(model: RobotModel, loss: LossConfig, t_s: np.ndarray, targets: HumanFrames, valid: np.ndarray) -> Run:
@@ -537,7 +551,8 @@ def bench_robot(name: str, clips: list[tuple[str, np.ndarray, HumanFrames]], cfg
                 b, f_b = run_best(model, tg, np.isfinite(tg.packed()).all(axis=1), loss, cfg)
                 bests[id(tg)] = best_of_all(model, b, f_b, [r for r, t in runs.values() if t is tg], tg, loss)[1]
         for method, (run, tg) in ((BEST, (best, targets)), *runs.items()):
-            fm = frame_metrics(model, run.q_rad, t_s, tg, loss, bests[id(tg)], run.solve_s, cfg.worse_tol, run.q_cmd_rad, run.extra)
+            fm = frame_metrics(model, run.q_rad, t_s, tg, loss, bests[id(tg)], run.solve_s, cfg.worse_tol, run.q_cmd_rad, run.extra,
+                               run.q_solution_rad)  # fmt: skip
             parts[method].append(fm)
             rows.append({"robot": name, "clip": clip, "method": method, **fm.summary()})
         echo(f"{name} {clip}: {len(t_s)} frames, {time.perf_counter() - t_clip:.1f} s")
@@ -587,6 +602,8 @@ def motion_targets(rows: list[dict]) -> list[dict]:
             add(f"{robot}: per-frame best tool-axis error median (deg)", best["tool_axis_deg_median"], 20.0)
         if live is not None:
             add(f"{robot}: live frames worse than the per-frame best by > 1e-4", live["worse_share"], 0.02)
+            add(f"{robot}: live solutions (before the command generator) worse than the per-frame best by > 1e-4",
+                live["solution_worse_share"], 0.02)  # fmt: skip
             add(f"{robot}: live steps beyond the velocity limit", live["velocity_violations"], 0)
         clips = [r for r in rows if r["robot"] == robot and r["method"] == OFFLINE and r["clip"] not in (ALL_CLIPS,)]
         pairs = [(r, _row(rows, robot, r["clip"], PI_COPY)) for r in clips]
@@ -603,7 +620,7 @@ def motion_targets(rows: list[dict]) -> list[dict]:
 
 # ------------------------------------------------------------------------------ tables
 COLUMNS = ("clip", "method", "EE mm (median / p95)", "upper-arm cos", "forearm cos", "orientation deg", "tool axis deg",
-           "at limit", "jerk RMS rad/s^3", "worse than best", "velocity violations", "joint travel rad", "frames/s",
+           "at limit", "jerk RMS rad/s^3", "worse than best (live: command / solution)", "velocity violations", "joint travel rad", "frames/s",
            "live: no command / switches")  # fmt: skip
 
 
@@ -612,13 +629,14 @@ def _pct(x: float) -> str:
 
 
 def _cells(r: dict) -> list[str]:
-    live = ""
+    live, worse = "", "-" if r["method"] == BEST else _pct(r["worse_share"])
     if r["method"] == LIVE:
         live = f"{r.get('no_command', 0)} / {r['switches'] if 'switches' in r else '-'}"
+        worse = f"{worse} / {_pct(r['solution_worse_share'])}"
     return [
         r["clip"], r["method"], f"{_f(r['ee_mm_median'], 1)} / {_f(r['ee_mm_p95'], 1)}", _f(r["upper_cos_median"], 3),
         _f(r["fore_cos_median"], 3), _f(r["orientation_deg_median"], 1), _f(r["tool_axis_deg_median"], 1),
-        _pct(r["at_limit_share"]), _f(r["jerk_rms"], 0), "-" if r["method"] == BEST else _pct(r["worse_share"]),
+        _pct(r["at_limit_share"]), _f(r["jerk_rms"], 0), worse,
         str(r["velocity_violations"]), _f(r["joint_travel_rad"], 1), _f(r["frames_per_s"], 0), live,
     ]  # fmt: skip
 

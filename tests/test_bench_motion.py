@@ -151,6 +151,29 @@ def test_live_run_tracks_a_reachable_stream_within_the_velocity_limits(rx200, st
     r = frame_metrics(model, run.q_rad, t, targets, cfg.loss, losses(model, q, targets, cfg.loss), run.solve_s,
                       q_cmd_rad=run.q_cmd_rad).summary()  # fmt: skip
     assert r["ee_mm_median"] < 0.01 and r["velocity_violations"] == 0 and r["worse_share"] <= 0.05
+    # no command generator: each command is its solution, so both shares count the same frames
+    fm = frame_metrics(model, run.q_rad, t, targets, cfg.loss, losses(model, q, targets, cfg.loss), run.solve_s,
+                       q_cmd_rad=run.q_cmd_rad, q_solution_rad=run.q_solution_rad)  # fmt: skip
+    np.testing.assert_array_equal(fm.solution_worse, fm.worse)
+
+
+def test_live_solution_share_judges_the_solutions_and_not_the_lagging_commands(rx200, stream):
+    """The stream at ten times its pace outruns the rx200's acceleration limits: the commands trail
+    the solutions and are worse than the truth on most frames, while the solutions (the warm
+    solve on the exact targets) are not; a solution moved off its branch counts."""
+    model, cfg = rx200
+    q, targets, t = stream
+    t_fast = t / 10
+    run = run_live(model, cfg.loss, t_fast, targets, RetargeterConfig(filter=None))
+    best = losses(model, q, targets, cfg.loss)
+    fm = frame_metrics(model, run.q_rad, t_fast, targets, cfg.loss, best, run.solve_s, q_cmd_rad=run.q_cmd_rad,
+                       q_solution_rad=run.q_solution_rad)  # fmt: skip
+    r = fm.summary()
+    assert len(fm.solution_worse) == len(t) and r["solution_worse_share"] <= 0.05 < 0.5 < r["worse_share"]
+    q_off = run.q_solution_rad.copy()
+    q_off[::2, 0] += 0.5  # every other solution's waist turned away
+    fm_off = frame_metrics(model, run.q_rad, t_fast, targets, cfg.loss, best, run.solve_s, q_solution_rad=q_off)
+    assert fm_off.solution_worse[::2].all() and fm_off.summary()["solution_worse_share"] >= 0.5
 
 
 def test_pi_copy_has_one_turn_per_joint_and_the_same_kinematics():
@@ -210,7 +233,7 @@ def test_live_inputs_never_filter_twice(rx200, monkeypatch):
 def test_targets_read_the_all_clips_and_still_arm_rows():
     rows = [
         {"robot": "panda", "clip": ALL_CLIPS, "method": BEST, "orientation_deg_median": 6.0, "tool_axis_deg_median": 25.0},
-        {"robot": "panda", "clip": ALL_CLIPS, "method": LIVE, "worse_share": 0.01, "velocity_violations": 2},
+        {"robot": "panda", "clip": ALL_CLIPS, "method": LIVE, "worse_share": 0.01, "solution_worse_share": 0.03, "velocity_violations": 2},
         {"robot": "panda", "clip": STILL_ARM, "method": LIVE, "gripper_travel_cm": 1.5, "seconds": 10.0},
     ]
     got = {t["target"]: (t["value"], t["met"]) for t in motion_targets(rows)}
@@ -218,6 +241,7 @@ def test_targets_read_the_all_clips_and_still_arm_rows():
         "panda: per-frame best orientation error median (deg)": (6.0, True),
         "panda: per-frame best tool-axis error median (deg)": (25.0, False),
         "panda: live frames worse than the per-frame best by > 1e-4": (0.01, True),
+        "panda: live solutions (before the command generator) worse than the per-frame best by > 1e-4": (0.03, False),
         "panda: live steps beyond the velocity limit": (2, False),
         "panda: still arm, gripper travel per 10 s (cm)": (1.5, True),
     }
@@ -255,6 +279,7 @@ def test_bench_motion_command_on_one_short_clip(tmp_path, capsys):
     assert best["frames"] == live["frames"] == off["frames"] == 60
     assert live["velocity_violations"] == 0 and off["velocity_violations"] == 0
     assert 0.0 <= live["worse_share"] <= 1.0 and live["frames_per_s"] > 0 and "no_command" in live
+    assert 0.0 <= live["solution_worse_share"] <= 1.0 and math.isnan(off["solution_worse_share"])
     assert best["worse_share"] == 0.0  # the lowest loss of every method on each frame (and unwrapped: the same poses)
     still = rows[(STILL_ARM, LIVE)]
     assert still["frames"] == 300 and still["gripper_travel_cm"] >= 0
