@@ -98,3 +98,19 @@ def test_the_cli_takes_tool_axes_for_any_urdf(capsys):
             cli.build_parser().parse_args(["demo", "--tool-axes", bad])
         assert exc.value.code == 2
     assert "--tool-axes" in capsys.readouterr().err
+
+
+def test_on_recorded_motion_a_heavier_orientation_weight_aims_a_five_joint_arm_better_at_the_hand_s_cost():
+    """bench/tool_axes.py's --beta on the so101 (five joints: its approach axis stays in the vertical
+    plane through the base axis): a larger orientation weight than its own takes the tool axis
+    closer to the hand's and the EE farther from the hand, the trade-off docs/robots.md tables."""
+    from ocra_torch.bench.tool_axes import measure
+    from ocra_torch.bench.workloads import default_motion_dir
+
+    if not any(default_motion_dir().glob("*.bvh")):
+        pytest.skip(f"no BVH clips in {default_motion_dir()} (the shared test data)")
+    _, cfg = load_robot("so101")
+    own = measure("so101", cfg.tool_axes, step=10, starts=16, max_frames=200)
+    heavy = measure("so101", cfg.tool_axes, step=10, starts=16, max_frames=200, beta=2.0)
+    assert own["beta"] == cfg.loss.beta < heavy["beta"] == 2.0 and own["frames"] == heavy["frames"] > 50
+    assert heavy["approach_deg"][0] < own["approach_deg"][0] - 3 and heavy["ee_mm"] > own["ee_mm"] + 3, (own, heavy)
