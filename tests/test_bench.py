@@ -137,3 +137,27 @@ def test_live_frame_script_tracks_the_stream():
 
     r = frame_latency("rx200", 12)
     assert 0 < r["median_ms"] <= r["p99_ms"] <= r["max_ms"]
+
+
+def test_pi_copy_seeds_script_solves_both_robots_at_each_seed(tmp_path, capsys):
+    """bench/pi_copy_seeds.py on one shared clip at two seeds: each seed is a solve of its own (the
+    seed reaches the multi-start and the branch tracks), both robots travel, and the ratios print."""
+    from ocra_torch.bench.pi_copy_seeds import main as seeds_main, seed_config, travels
+    from ocra_torch.bench.workloads import default_motion_dir
+
+    clips = sorted(default_motion_dir().glob("*.bvh"))
+    if not clips:
+        pytest.skip(f"no BVH clips in {default_motion_dir()} (the shared test data)")
+    cfg = seed_config(3)
+    assert cfg.multistart.seed == 3 and cfg.sequence.tracks.seed_value == 3
+    one = tmp_path / "clips"
+    one.mkdir()
+    (one / clips[3].name).symlink_to(clips[3])  # the punch clip: the seeds' solves differ there
+    res = travels("ur5", one, 2)
+    (row,) = res.values()
+    assert len(row) == 2 and all(a > 1.0 and b > 1.0 for a, b in row) and row[0] != row[1]
+    seeds_main(["--motion-dir", str(one), "--seeds", "1"])
+    out = capsys.readouterr().out
+    assert "all clips: seed 0:" in out and "the copy's travel" in out
+    with pytest.raises(SystemExit, match="no joint with a full turn"):
+        travels("rx200", one, 1)
