@@ -4,6 +4,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ..loss.terms import LossConfig
+
+
+# the reference system's loss: its kind and the weights it runs the rx200 with (SPEC section 4:
+# alpha 0.67, beta 0.33, gamma 2 alpha), the only ones it has; the reference rows of every bench
+# run with these on every robot, whatever the robot's own YAML weights (the rx200's and so101's
+# are not the paper's: docs/robots.md, five-joint arms)
+REFERENCE_LOSS = LossConfig(kind="reference")
+
 
 @dataclass(frozen=True)
 class BenchConfig:

@@ -66,8 +66,7 @@ def _reference_losses(ref, segments: list[HumanFrames], warm: bool, q_home: np.n
 
 
 def bench_local_minima(
-    models: dict[str, RobotModel],
-    loss: LossConfig,
+    models: dict[str, tuple[RobotModel, LossConfig]],
     workloads: dict[str, list[HumanFrames]],
     ks=(1, 8, 32),
     best_of: int = 256,
@@ -77,15 +76,16 @@ def bench_local_minima(
     backend: str = "auto",
     chunk: int = 512,
 ) -> dict:
-    """``models``: loss kind -> the robot model it runs on (the reference loss on the reference's
-    chain, see ``bench.run.reference_chain_model``; same landmarks, so the same targets).
+    """``models``: loss kind -> the robot model it runs on and the loss weights (the reference
+    loss on the reference's chain with its weights, see ``bench.run.reference_chain_model``; same
+    landmarks, so the same targets).
     ``workloads``: name -> list of target sequences (clips; or one batch of random targets).
     Returns per workload, loss kind and solver the fraction of local-minimum frames."""
     out: dict = {"gap": GAP, "best_of": best_of, "iterations": iters, "restart_every": restart_every, "workloads": {}}
     for wname, segments in workloads.items():
         targets = _cat(segments)
         w: dict = {"frames": len(targets)}
-        for kind, model in models.items():
+        for kind, (model, loss) in models.items():
             lc = replace(loss, kind=kind)
             finals = {f"k{k}": multistart_losses(model, targets, lc, k, iters, restart_every, backend, chunk) for k in ks}
             if ref is not None and kind == "reference":

@@ -14,8 +14,8 @@ workspace mapping and input filter, whatever they are at the time), and solved b
   and the metrics judge that held command;
 - ``offline``: ``offline.retarget.retarget_targets`` with the default ``RetargetConfig`` (the
   default ``ocra retarget`` mode: sequence, source timing);
-- ``reference``: the JAX/PyRoki reference of ``parity/`` (``ReferenceOCRA``: its loss, SciPy
-  SLSQP, maxiter 50 on the first frame and 10 after, warm-started from the last solution,
+- ``reference``: the JAX/PyRoki reference of ``parity/`` (``ReferenceOCRA``: its loss with its weights,
+  ``bench.config.REFERENCE_LOSS``, SciPy SLSQP, maxiter 50 on the first frame and 10 after, warm-started from the last solution,
   the first from home; on the reference's chain, ``bench.run.reference_chain_model``); where
   JAX is not importable, its emulation in torch (``bench.quality``'s ``REF_SLSQP``), and the
   table says so.
@@ -398,9 +398,10 @@ class _ReferenceAdapter:
         return self.ref.solve(reference_args(target), q0, warm=warm)
 
 
-def reference_solver(name: str, loss: LossConfig):
+def reference_solver(name: str):
     """``(solver, ref_model, label)``: the JAX/PyRoki reference on the reference's chain, or, where
-    JAX is not importable, its torch emulation (reference loss + SciPy SLSQP at its settings)."""
+    JAX is not importable, its torch emulation (reference loss + SciPy SLSQP at its settings); its
+    loss weights are the reference's own (``bench.config.REFERENCE_LOSS``)."""
     from .run import reference_chain_model
 
     ref_model, ref_cfg = reference_chain_model(name, "cpu")
@@ -411,7 +412,7 @@ def reference_solver(name: str, loss: LossConfig):
         from ..solvers.slsqp import REFERENCE_FTOL, SlsqpConfig, SlsqpSolver
 
         _LOG.info("JAX reference unavailable (%s): its torch emulation instead", exc)
-        solver = SlsqpSolver(ref_model, replace(loss, kind="reference"), SlsqpConfig(ftol=REFERENCE_FTOL))
+        solver = SlsqpSolver(ref_model, ref_cfg.loss, SlsqpConfig(ftol=REFERENCE_FTOL))
         return solver, ref_model, "reference loss + SLSQP emulated in torch (JAX not importable)"
     return _ReferenceAdapter(reference_for(ref_model, ref_cfg)), ref_model, "JAX/PyRoki reference (parity/)"
 
@@ -526,7 +527,7 @@ def bench_robot(name: str, clips: list[tuple[str, np.ndarray, HumanFrames]], cfg
     loss = rcfg.loss
     ref = ref_label = None
     if cfg.reference:
-        solver, ref_model, ref_label = reference_solver(name, loss)
+        solver, ref_model, ref_label = reference_solver(name)
         ref = (solver, ref_model)
         t0, tg0 = clips[0][1][:2], prepare_targets(model, clips[0][2][:2], RetargetConfig(), clips[0][1][:2])
         run_reference(solver, ref_model, t0, *tg0)  # JIT compilation and first-call costs: not timed

@@ -5,8 +5,9 @@ how far the robot ends from the targets, how often the solver ends in a local mi
 often the trajectory moves faster than the URDF velocity limits, and the solve time.
 
 Methods:
-- ``reference loss + SLSQP``: the reference's loss and its SLSQP settings (warm-started frame
-  after frame, maxiter 10 warm / 50 on the first frame, ftol 1e-4);
+- ``reference loss + SLSQP``: the reference's loss with its weights (``bench.config.REFERENCE_LOSS``)
+  and its SLSQP settings (warm-started frame after frame, maxiter 10 warm / 50 on the first
+  frame, ftol 1e-4);
 - ``exact loss + SLSQP``: the product's loss and SLSQP settings (ftol 1e-6), warm-started as
   the ``Retargeter`` does it (from the constant-velocity prediction of the next solution);
 - ``exact loss + warm L-BFGS``: the product's live default (``Retargeter(warm_solver="auto")``,
@@ -50,6 +51,7 @@ from ..robots import load_robot
 from ..model.rotations import matrix_to_quat_wxyz, quat_wxyz_to_xyzw
 from ..solvers.lbfgs_warm import WarmLbfgs
 from ..solvers.slsqp import REFERENCE_FTOL, SlsqpConfig, SlsqpSolver
+from .config import REFERENCE_LOSS
 from .local_minima import multistart_chunked, multistart_losses
 from .workloads import STREAM_FPS, default_motion_dir, stream_targets
 
@@ -229,7 +231,7 @@ def evaluate(model: RobotModel, w: Workload, run: MethodRun, best: np.ndarray, t
 
 def workload_quality(model: RobotModel, robot_loss: LossConfig, w: Workload, cfg: QualityConfig) -> dict:
     """Every method on one workload, each judged against the best loss known per frame."""
-    ref = replace(robot_loss, kind="reference")
+    ref = REFERENCE_LOSS
     exact = replace(robot_loss, kind="exact")
     m64 = model.to(torch.float64, "cpu")
     runs = [

@@ -22,7 +22,7 @@ import torch
 
 from ..model.robot import RobotModel
 from ..robots import load_config, load_robot
-from .config import ALL_SECTIONS, QUICK, SUITE, BenchConfig
+from .config import ALL_SECTIONS, QUICK, REFERENCE_LOSS, SUITE, BenchConfig
 from .quick import bench_batches, bench_cold_slsqp, bench_fk_grad, bench_stream, format_robot
 
 
@@ -40,21 +40,23 @@ def machine_info(device: torch.device) -> dict:
 
 
 def reference_chain_model(name: str, device) -> tuple[RobotModel, object]:
-    """The robot with the chain the reference uses: its ``reference`` preset where the config has
+    """The robot with the chain the reference uses, and its config with the reference's loss
+    (``bench.config.REFERENCE_LOSS``). The chain: its ``reference`` preset where the config has
     one (the rx200: the list its chain walk picks, SPEC section 3), else the root link in place of
     the default chain's first (shoulder) point. With the default chain, the first chain point
     *is* the target shoulder on FK targets: the reference's gradient is NaN there and its
     sanitisation zeroes the base joint's gradient, which would cripple it on every frame."""
     rcfg = load_config(name)
     if "reference" in getattr(rcfg, "chain_presets", {}):
-        return load_robot(name, chain="reference", device=device)
+        m, rcfg = load_robot(name, chain="reference", device=device)
+        return m, replace(rcfg, loss=REFERENCE_LOSS)
     model, rcfg = load_robot(name, device=device)
     chain = (model.root_link, *model.chain_links[1:])
     m = RobotModel(
         rcfg.urdf_path(), rcfg.ee_link, root_link=rcfg.root_link, chain_links=chain,
         shoulder_link=rcfg.shoulder_link, elbow_link=rcfg.elbow_link, name=model.name, device=device,
     )  # fmt: skip
-    return m, replace(rcfg, chain_links=chain)
+    return m, replace(rcfg, chain_links=chain, loss=REFERENCE_LOSS)
 
 
 def _load_average() -> list[float] | None:
@@ -138,7 +140,7 @@ def _run_suite(name: str, model: RobotModel, rcfg, cfg: BenchConfig, device, ech
     targets: list[dict] = []
     if "live" in cfg.sections:
         t0 = time.perf_counter()
-        live_same = bench_live(m_ref, loss, cfg.stream_frames, cfg.live_repeats, ref, cfg.live_ms_iters, cfg.backend)
+        live_same = bench_live(m_ref, rcfg_ref.loss, cfg.stream_frames, cfg.live_repeats, ref, cfg.live_ms_iters, cfg.backend)
         live_default = bench_live(model, loss, cfg.stream_frames, cfg.live_repeats, None, cfg.live_ms_iters, cfg.backend)
         if ref is not None:
             ref_med = live_same["solvers"]["reference_slsqp"]["median_ms"]
@@ -152,7 +154,7 @@ def _run_suite(name: str, model: RobotModel, rcfg, cfg: BenchConfig, device, ech
         echo(f"  {name} live: {time.perf_counter() - t0:.0f} s")
     if "offline" in cfg.sections:
         t0 = time.perf_counter()
-        out["offline"] = bench_offline(model, loss, cfg.offline_frames, cfg.offline_k, cfg.offline_chunk, ref, m_ref,
+        out["offline"] = bench_offline(model, loss, cfg.offline_frames, cfg.offline_k, cfg.offline_chunk, ref, m_ref, rcfg_ref.loss,
                                        backend=cfg.backend)
         targets += offline_targets(out["offline"])
         echo(f"  {name} offline: {time.perf_counter() - t0:.0f} s")
@@ -173,8 +175,8 @@ def _run_suite(name: str, model: RobotModel, rcfg, cfg: BenchConfig, device, ech
             work["clips"] = list(clips.values())
         if cfg.quality_random:
             work["random"] = [random_targets(model, cfg.quality_random, cfg.seed + 11)[1]]
-        models = {"exact": model, "reference": m_ref}
-        out["quality"] = bench_local_minima(models, loss, work, cfg.quality_ks, cfg.best_of, cfg.quality_iters, cfg.quality_restart_every,
+        models = {"exact": (model, loss), "reference": (m_ref, rcfg_ref.loss)}
+        out["quality"] = bench_local_minima(models, work, cfg.quality_ks, cfg.best_of, cfg.quality_iters, cfg.quality_restart_every,
                                             ref=ref, backend=cfg.backend)
         targets += local_minima_targets(out["quality"])
         echo(f"  {name} quality: {time.perf_counter() - t0:.0f} s")

@@ -1,14 +1,15 @@
 """The tool frame on recorded motion: the per-frame optimum with the EE link's own axes against
 the robot's declared ``tool_axes`` (``python bench/tool_axes.py [--robots panda,so101]
-[--axes +z/+x,+z/+y] [--beta 0.33,2] [--step 5] [--starts 32]``).
+[--axes +z/+x,+z/+y] [--weights 0.67/0.33/1.34,0.01/0.2/1.34] [--step 5] [--starts 32]``).
 
 For each robot and tool frame, every ``step``-th frame of the shared BVH clips (right arm,
 torso frame, normalised onto the robot) is solved by a ``starts``-start multi-start; printed:
 the orientation error (tool frame against hand frame), the approach-axis error (tool x against
-the hand's x) and the EE position error, medians and p90 over all frames. ``--beta``: the
-orientation term's weight of the loss instead of the robot's own (``loss.beta`` in its YAML),
-one run per value, each judged by the same errors: how much hand position a better-aimed tool
-costs (on a five-joint arm the two conflict).
+the hand's x) and the EE position error, medians and p90 over all frames, and the cosines between
+the robot's upper arm / forearm and the target's (median). ``--weights``: the loss weights
+``ALPHA/BETA/GAMMA`` (chain shape, orientation, EE position) instead of the robot's own
+(``loss`` in its YAML), one run per triple, each judged by the same errors: what aiming the tool
+costs in hand position and arm shape (on a five-joint arm they conflict).
 """
 
 from __future__ import annotations
@@ -21,9 +22,9 @@ import torch
 
 
 def measure(name: str, axes: tuple[str, str], step: int = 5, starts: int = 32, max_frames: int | None = None,
-            beta: float | None = None) -> dict:
-    """The errors of the per-frame optimum with tool frame ``axes`` (and orientation weight ``beta``,
-    None: the robot's own)."""
+            weights: tuple[float, float, float] | None = None) -> dict:
+    """The errors of the per-frame optimum with tool frame ``axes`` (and loss weights ``weights``:
+    alpha, beta, gamma; None: the robot's own)."""
     from ocra_torch.bench.quality import errors
     from ocra_torch.bench.workloads import clip_targets
     from ocra_torch.bench.motion import arm_geometry
@@ -33,25 +34,30 @@ def measure(name: str, axes: tuple[str, str], step: int = 5, starts: int = 32, m
     cfg = load_config(name)
     model = replace(cfg, tool_axes=axes).build(dtype=torch.float64)
     clips = clip_targets(model, max_frames=max_frames)
-    loss = cfg.loss if beta is None else replace(cfg.loss, beta=beta)
-    ori, approach, ee = [], [], []
+    loss = cfg.loss if weights is None else replace(cfg.loss, **dict(zip(("alpha", "beta", "gamma"), map(float, weights))))
+    ori, approach, ee, upper, fore = [], [], [], [], []
     for tg in clips.values():
         tg = tg[::step]
         tg = tg[tg.valid_mask()]
         res = lbfgs_multistart(model, tg, loss, LbfgsConfig(num_starts=starts, max_iter=300, restart_every=15))
         q = res.q_rad.detach().numpy()
         e = errors(model, q, tg)
-        approach.append(arm_geometry(model, q, tg)["approach_deg"])
+        g = arm_geometry(model, q, tg)
+        approach.append(g["approach_deg"])
+        upper.append(g["upper_cos"])
+        fore.append(g["fore_cos"])
         ori.append(e["orientation_deg"])
         ee.append(e["ee_m"])
+    w = (loss.alpha, loss.beta, loss.gamma)
     if not ee:
-        return {"robot": name, "tool_axes": axes, "beta": loss.beta, "frames": 0, "clips": 0}
-    ori, approach, ee = map(np.concatenate, (ori, approach, ee))
+        return {"robot": name, "tool_axes": axes, "weights": w, "frames": 0, "clips": 0}
+    ori, approach, ee, upper, fore = map(np.concatenate, (ori, approach, ee, upper, fore))
     return {
-        "robot": name, "tool_axes": axes, "beta": loss.beta, "frames": len(ee), "clips": len(clips),
+        "robot": name, "tool_axes": axes, "weights": w, "frames": len(ee), "clips": len(clips),
         "orientation_deg": (float(np.median(ori)), float(np.percentile(ori, 90))),
         "approach_deg": (float(np.median(approach)), float(np.percentile(approach, 90))),
         "ee_mm": float(np.median(ee) * 1e3),
+        "upper_cos": float(np.median(upper)), "fore_cos": float(np.median(fore)),
     }  # fmt: skip
 
 
@@ -61,7 +67,7 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--robots", default="panda,so101")
     p.add_argument("--axes", default=None, help="APPROACH/GRASP,... (default: +x/+y and each robot's own)")
-    p.add_argument("--beta", default=None, help="B,...: orientation weights to measure (default: each robot's own)")
+    p.add_argument("--weights", default=None, help="A/B/G,...: loss weights alpha/beta/gamma to measure (default: each robot's own)")
     p.add_argument("--step", type=int, default=5, help="every STEP-th frame (default 5)")
     p.add_argument("--starts", type=int, default=32)
     p.add_argument("--max-frames", type=int, default=None, help="the first frames of each clip only")
@@ -69,15 +75,19 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(2)
     for name in args.robots.split(","):
         cands = [tuple(a.split("/")) for a in args.axes.split(",")] if args.axes else [("+x", "+y"), load_config(name).tool_axes]
-        betas = [float(b) for b in args.beta.split(",")] if args.beta else [None]
-        for axes, beta in ((a, b) for a in dict.fromkeys(cands) for b in betas):
-            r = measure(name, axes, args.step, args.starts, args.max_frames, beta)
+        weights = [tuple(float(x) for x in w.split("/")) for w in args.weights.split(",")] if args.weights else [None]
+        if any(w is not None and len(w) != 3 for w in weights):
+            p.error(f"--weights takes ALPHA/BETA/GAMMA triples, got {args.weights!r}")
+        for axes, w in ((a, b) for a in dict.fromkeys(cands) for b in weights):
+            r = measure(name, axes, args.step, args.starts, args.max_frames, w)
             if not r["frames"]:
                 print(f"{name} tool_axes={axes}: no clips (../shared/motion absent)")
                 continue
             (om, op), (am, ap) = r["orientation_deg"], r["approach_deg"]
-            print(f"{name} tool_axes={axes} beta={r['beta']:g}: orientation median {om:.1f} deg (p90 {op:.1f}), approach-axis median "
-                  f"{am:.1f} deg (p90 {ap:.1f}), EE median {r['ee_mm']:.1f} mm, {r['frames']} frames of {r['clips']} clips")  # fmt: skip
+            a, b, g = r["weights"]
+            print(f"{name} tool_axes={axes} weights={a:g}/{b:g}/{g:g}: orientation median {om:.1f} deg (p90 {op:.1f}), approach-axis "
+                  f"median {am:.1f} deg (p90 {ap:.1f}), EE median {r['ee_mm']:.1f} mm, upper-arm / forearm cos {r['upper_cos']:.3f} / "
+                  f"{r['fore_cos']:.3f}, {r['frames']} frames of {r['clips']} clips")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -3,7 +3,7 @@
 #   ros2 launch ocra_torch sim.launch.py robot:=so101
 #   ocra_sim_node --ros-args --params-file config/so101.yaml
 # Joints: shoulder_pan, shoulder_lift, elbow_flex, wrist_flex, wrist_roll; loss weights come from the robot config
-# (0.67, 0.33, 1.34); add alpha: / beta: / gamma: to override.
+# (0.1, 2.0, 13.4: docs/robots.md, five-joint arms); add alpha: / beta: / gamma: to override.
 /**:
   ros__parameters:
     # robot and skeleton (all nodes)

@@ -197,7 +197,11 @@ def test_full_disk_fails_the_input_with_no_space_left_and_the_batch_goes_on(tmp_
     p = subprocess.run(["unshare", "-m", "sh", "-c", cmd], capture_output=True, text=True, timeout=600)
     text = p.stdout + p.stderr
     assert "rc=1" in p.stdout, text[-3000:]
-    assert "Traceback" not in text and "File-writer thread shut down prematurely\n" not in text
+    assert "Traceback" not in text
+    # rerun's own "File-writer thread shut down prematurely" shows only in its log lines (where the
+    # disk filled during the write, not after it) and inside our "No space left on device" reports
+    odd = [ln for ln in text.splitlines() if "prematurely" in ln and "No space left on device" not in ln and "re_sdk" not in ln]
+    assert not odd, text[-3000:]
     table_rows = [ln for ln in p.stdout.split("rc=")[0].splitlines() if ln.startswith(("a.csv ", "b.csv "))]
     assert len(table_rows) == 2, p.stdout
     assert all("failed" in ln and "No space left on device" in ln for ln in table_rows), p.stdout

@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -116,7 +117,9 @@ def test_editing_the_robot_description_redoes_its_outputs(dataset, tmp_path):
 
     yaml_path.write_text("# a comment only\n" + yaml_text)
     assert [r.status for r in run_batch(clip, out, base, **quiet)] == ["skipped"]
-    yaml_path.write_text(yaml_text.replace("loss: {alpha: 0.67, beta: 0.33, gamma: 1.34}", "loss: {alpha: 0.6, beta: 0.4, gamma: 1.34}"))
+    reweighted = re.sub(r"^loss: .*$", "loss: {alpha: 0.6, beta: 0.4, gamma: 1.34}", yaml_text, count=1, flags=re.M)
+    assert reweighted != yaml_text
+    yaml_path.write_text(reweighted)
     assert [r.status for r in run_batch(clip, out, base, **quiet)] == ["done"]
     second = json.loads((out / "a" / "a.summary.json").read_text())["settings"]["robot_description"]
     assert second["config_sha256"] != first["config_sha256"] and second["urdf_sha256"] == first["urdf_sha256"]

@@ -87,12 +87,14 @@ def test_local_minimum_fraction_and_solve_time_from_a_known_best(rx200, stream):
 
 
 def test_exact_loss_tracks_a_reachable_stream_where_the_reference_loss_cannot(rx200, stream):
-    """The defect issue 7 names: with its own settings the reference loss stops centimetres from
-    targets the robot can reach; the exact loss with the product's settings reaches them, with
-    SLSQP and (to a micrometre) with the warm L-BFGS."""
+    """The defect issue 7 names: with its own settings (its loss and weights) the reference loss
+    stops centimetres from targets the robot can reach; the exact loss with the product's settings
+    reaches them, with SLSQP and (to a micrometre) with the warm L-BFGS."""
+    from ocra_torch.bench.config import REFERENCE_LOSS
+
     model, cfg = rx200
     w, _ = stream
-    ref, exact = replace(cfg.loss, kind="reference"), replace(cfg.loss, kind="exact")
+    ref, exact = REFERENCE_LOSS, replace(cfg.loss, kind="exact")
     q_ref, _ = run_warm_stream(model, w, SlsqpSolver(model, ref, SlsqpConfig(ftol=REFERENCE_FTOL)))
     e_ref = errors(model, q_ref, w.targets)
     assert np.median(e_ref["ee_m"]) > 0.02

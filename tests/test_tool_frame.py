@@ -100,8 +100,32 @@ def test_the_cli_takes_tool_axes_for_any_urdf(capsys):
     assert "--tool-axes" in capsys.readouterr().err
 
 
+PAPER_WEIGHTS = (0.67, 0.33, 1.34)  # the paper's (and the reference system's rx200) loss weights
+
+
+@pytest.mark.parametrize("name", ["rx200", "so101"])
+def test_on_recorded_motion_a_five_joint_arm_s_own_weights_aim_the_tool_better_than_the_paper_s_at_no_hand_cost(name):
+    """bench/tool_axes.py's --weights on the five-joint arms: their YAML's light chain-shape weight
+    (its pose fixes the arm up to a branch, so the chain term has nothing to shape) aims the tool
+    closer to the hand's direction than the paper's weights, with the EE as close to the hand and
+    the arm's directions as close to the person's (docs/robots.md, five-joint arms)."""
+    from ocra_torch.bench.tool_axes import measure
+    from ocra_torch.bench.workloads import default_motion_dir
+
+    if not any(default_motion_dir().glob("*.bvh")):
+        pytest.skip(f"no BVH clips in {default_motion_dir()} (the shared test data)")
+    _, cfg = load_robot(name)
+    own = measure(name, cfg.tool_axes, step=10, starts=16, max_frames=200)
+    paper = measure(name, cfg.tool_axes, step=10, starts=16, max_frames=200, weights=PAPER_WEIGHTS)
+    assert own["weights"] == (cfg.loss.alpha, cfg.loss.beta, cfg.loss.gamma) != paper["weights"] == PAPER_WEIGHTS
+    assert own["frames"] == paper["frames"] > 50
+    assert own["approach_deg"][0] < paper["approach_deg"][0] - 4, (own, paper)
+    assert own["ee_mm"] < paper["ee_mm"] + 2.0, (own, paper)
+    assert own["upper_cos"] > paper["upper_cos"] - 0.02 and own["fore_cos"] > paper["fore_cos"] - 0.02, (own, paper)
+
+
 def test_on_recorded_motion_a_heavier_orientation_weight_aims_a_five_joint_arm_better_at_the_hand_s_cost():
-    """bench/tool_axes.py's --beta on the so101 (five joints: its approach axis stays in the vertical
+    """bench/tool_axes.py's --weights on the so101 (five joints: its approach axis stays in the vertical
     plane through the base axis): a larger orientation weight than its own takes the tool axis
     closer to the hand's and the EE farther from the hand, the trade-off docs/robots.md tables."""
     from ocra_torch.bench.tool_axes import measure
@@ -111,6 +135,6 @@ def test_on_recorded_motion_a_heavier_orientation_weight_aims_a_five_joint_arm_b
         pytest.skip(f"no BVH clips in {default_motion_dir()} (the shared test data)")
     _, cfg = load_robot("so101")
     own = measure("so101", cfg.tool_axes, step=10, starts=16, max_frames=200)
-    heavy = measure("so101", cfg.tool_axes, step=10, starts=16, max_frames=200, beta=2.0)
-    assert own["beta"] == cfg.loss.beta < heavy["beta"] == 2.0 and own["frames"] == heavy["frames"] > 50
+    heavy = measure("so101", cfg.tool_axes, step=10, starts=16, max_frames=200, weights=(cfg.loss.alpha, 5 * cfg.loss.beta, cfg.loss.gamma))
+    assert own["weights"][1] == cfg.loss.beta < heavy["weights"][1] and own["frames"] == heavy["frames"] > 50
     assert heavy["approach_deg"][0] < own["approach_deg"][0] - 3 and heavy["ee_mm"] > own["ee_mm"] + 3, (own, heavy)
