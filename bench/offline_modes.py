@@ -2,7 +2,7 @@
 
 All numbers come from one run on one machine over the same frames: the ../shared/motion
 clips when given (else the built-in demo motion), normalised onto each robot. The reference
-(parity/: JAX + PyRoki + SciPy SLSQP, warm-started frame after frame, its own loss) is
+(parity/: JAX + PyRoki + SciPy SLSQP, warm-started frame after frame, its own loss and weights) is
 timed after its JIT compilation, like ours after a warm-up.
 """
 
@@ -38,8 +38,9 @@ def _clips(paths: list[Path]) -> list[tuple[str, np.ndarray, HumanFrames]]:
 
 def _reference_fps(model, robot_cfg, targets: HumanFrames, valid: np.ndarray) -> dict:
     from ..parity.compare import reference_for
+    from .config import REFERENCE_LOSS
 
-    ref = reference_for(model, robot_cfg)
+    ref = reference_for(model, replace(robot_cfg, loss=REFERENCE_LOSS))  # its own loss and weights
     args = reference_args(targets)
     idx = np.flatnonzero(valid)
     q = model.home_q_np()

@@ -48,7 +48,7 @@ class SequenceConfig:
     # retime: the retimed path then tracked jerk-limited on its new clock (``command``), so the
     # output keeps the jerk limits too: TOPP-RA limits velocity and acceleration only, and its
     # acceleration switches between frames (jerk RMS 1,000-12,000 rad/s^3 on the shared clips).
-    # Off by default: the tracking lags that path, mean loss 1.2x (rx200) / 1.9x (panda) the
+    # Off by default: the tracking lags that path, mean loss 1.5x (rx200) / 2.0x (panda) the
     # per-frame best instead of 1.00x / 1.03x (docs/offline.md)
     retime_jerk: bool = False
     # the per-frame candidates: keyframe multi-starts tracked forward and backward (solvers.tracks)
