@@ -13,7 +13,6 @@ import math
 from typing import Sequence
 
 import numpy as np
-import torch
 from builtin_interfaces.msg import Duration, Time
 from geometry_msgs.msg import Pose, PoseArray
 from sensor_msgs.msg import JointState
@@ -53,10 +52,6 @@ def s_to_duration(t_s: float) -> Duration:
     return Duration(sec=int(sec), nanosec=min(int(round((t_s - sec) * 1e9)), 999_999_999))
 
 
-def duration_to_s(d: Duration) -> float:
-    return d.sec + 1e-9 * d.nanosec
-
-
 # ---------------------------------------------------------------------- skeleton
 def pose_array_to_frames(msg: PoseArray, frame_id: str, side: str = "right", plausible: ArmPlausibility = DEFAULT_PLAUSIBILITY) -> HumanFrames:
     """A valid skeleton message -> one frame (batch ``()``); raises :class:`BadSkeleton` otherwise
@@ -91,11 +86,6 @@ def frames_to_pose_array(frames: HumanFrames, frame_id: str, stamp: Time) -> Pos
             pose.orientation.w = 1.0
         msg.poses.append(pose)
     return msg
-
-
-def frames_from_numpy(p_arm_m: np.ndarray, quat_xyzw: np.ndarray, side: str = "right") -> HumanFrames:
-    """(3, 3) shoulder/elbow/hand and (4,) quaternion -> one frame."""
-    return HumanFrames.from_arrays(p_arm_m[0], p_arm_m[1], p_arm_m[2], quat_xyzw, side=side)
 
 
 # ---------------------------------------------------------------------- joints
@@ -165,10 +155,3 @@ def solve_info(result, skeleton_stamp_s: float, sent: bool, skeleton_age_s: floa
 def parse_solve_info(msg: Float64MultiArray) -> dict[str, float]:
     labels = msg.layout.dim[0].label.split(",") if msg.layout.dim else list(SOLVE_INFO_FIELDS)
     return {k: float(v) for k, v in zip(labels, msg.data)}
-
-
-def frames_to_numpy(frames: HumanFrames) -> tuple[np.ndarray, np.ndarray]:
-    """One frame -> ((3, 3) shoulder/elbow/hand, (4,) quaternion) as float64 numpy."""
-    f = frames.to(dtype=torch.float64)
-    p = torch.stack([f.p_shoulder_m, f.p_elbow_m, f.p_hand_m]).numpy()
-    return p, f.quat_hand_xyzw.numpy()

@@ -29,7 +29,7 @@ import math
 import os
 import re
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -93,16 +93,6 @@ def settings_digest(settings: dict) -> str:
 def output_stem(path: str | Path) -> str:
     p = Path(path)
     return p.name if p.is_dir() else p.stem
-
-
-def output_name(path: str | Path, taken: set[str]) -> str:
-    """A folder name for an input: its stem, made unique among ``taken``."""
-    stem = output_stem(path)
-    name, k = stem, 2
-    while name in taken:
-        name, k = f"{stem}_{k}", k + 1
-    taken.add(name)
-    return name
 
 
 # ---------------------------------------------------------------- which folder is whose
@@ -347,7 +337,3 @@ def write_outputs(out_dir: Path, name: str, model, clip, result, cfg: OutputConf
     text = json.dumps(summary, indent=2, sort_keys=True)
     atomic_write_text(summary_path(out_dir, name), text)
     return summary
-
-
-def config_dict(cfg) -> dict:
-    return asdict(cfg)

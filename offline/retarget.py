@@ -347,7 +347,3 @@ def retarget_targets(
         acceleration_violations=int(acc.sum()),
         extra=extra,
     )
-
-
-def with_mode(cfg: RetargetConfig, mode: str) -> RetargetConfig:
-    return replace(cfg, mode=mode)
