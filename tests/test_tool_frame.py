@@ -122,6 +122,9 @@ def test_on_recorded_motion_a_five_joint_arm_s_own_weights_aim_the_tool_better_t
     assert own["approach_deg"][0] < paper["approach_deg"][0] - 4, (own, paper)
     assert own["ee_mm"] < paper["ee_mm"] + 2.0, (own, paper)
     assert own["upper_cos"] > paper["upper_cos"] - 0.02 and own["fore_cos"] > paper["fore_cos"] - 0.02, (own, paper)
+    # the five-joint floor is a lower bound on every frame, and the default sits on it on many
+    assert own["approach_minus_floor_min_deg"] > -1e-6 and paper["approach_minus_floor_min_deg"] > -1e-6, (own, paper)
+    assert own["at_floor"] > paper["at_floor"] and own["at_floor"] > 0.4, (own, paper)
 
 
 def test_on_recorded_motion_a_heavier_orientation_weight_aims_a_five_joint_arm_better_at_the_hand_s_cost():
@@ -138,3 +141,37 @@ def test_on_recorded_motion_a_heavier_orientation_weight_aims_a_five_joint_arm_b
     heavy = measure("so101", cfg.tool_axes, step=10, starts=16, max_frames=200, weights=(cfg.loss.alpha, 5 * cfg.loss.beta, cfg.loss.gamma))
     assert own["weights"][1] == cfg.loss.beta < heavy["weights"][1] and own["frames"] == heavy["frames"] > 50
     assert heavy["approach_deg"][0] < own["approach_deg"][0] - 3 and heavy["ee_mm"] > own["ee_mm"] + 3, (own, heavy)
+
+
+def test_the_five_joint_floor_is_the_angle_of_the_hand_axis_to_the_arm_s_plane():
+    """bench/tool_axes.py's floor of a five-joint arm's approach-axis error, against the rx200's
+    URDF: its pitch axes are the URDF's y turned by the waist, so the robot's own tool frame
+    (FK targets) has floor 0 and a hand axis tilted by theta toward the pitch axis has floor
+    theta; arms with more joints, and tool frames the last joint does not roll about, have none."""
+    from ocra_torch.bench.tool_axes import approach_floor_deg
+    from ocra_torch.loss.objective import fk_targets
+    from ocra_torch.model.rotations import matrix_to_quat_xyzw_np, quat_xyzw_to_matrix_np
+    from ocra_torch.targets.human import HumanFrames
+
+    model, _ = load_robot("rx200", dtype=torch.float64)
+    q = model.random_q(64, torch.Generator().manual_seed(3))
+    tg = fk_targets(model, q)
+    np.testing.assert_allclose(approach_floor_deg(model, q.numpy(), tg), 0.0, atol=1e-6)
+    psi = q[:, 0].numpy()
+    a = np.stack([-np.sin(psi), np.cos(psi), np.zeros_like(psi)], axis=-1)  # the pitch axes
+    R = quat_xyzw_to_matrix_np(tg.quat_hand_xyzw.numpy())
+    n = np.cross(R[:, :, 0], a)  # unit: the tool x is normal to the pitch axes
+    theta = np.radians(np.linspace(1.0, 80.0, len(psi)))
+    K = np.zeros((len(psi), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -n[:, 2], n[:, 1], -n[:, 0]
+    K -= K.transpose(0, 2, 1)
+    s, c = np.sin(theta)[:, None, None], np.cos(theta)[:, None, None]
+    turn = np.eye(3) + s * K + (1 - c) * K @ K  # about n by theta: the hand x tilts toward the pitch axis
+    tilted = HumanFrames.from_arrays(tg.p_shoulder_m, tg.p_elbow_m, tg.p_hand_m, matrix_to_quat_xyzw_np(turn @ R))
+    np.testing.assert_allclose(approach_floor_deg(model, q.numpy(), tilted), np.degrees(theta), atol=1e-4)
+    panda, _ = load_robot("panda", dtype=torch.float64)
+    q7 = panda.random_q(4, torch.Generator().manual_seed(4))
+    assert approach_floor_deg(panda, q7.numpy(), fk_targets(panda, q7)) is None
+    so101_raw, _ = load_robot("so101", dtype=torch.float64, tool_axes=("+x", "+y"))  # the EE link's x: not the roll axis
+    q5 = so101_raw.random_q(4, torch.Generator().manual_seed(5))
+    assert approach_floor_deg(so101_raw, q5.numpy(), fk_targets(so101_raw, q5)) is None
