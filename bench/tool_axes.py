@@ -1,6 +1,6 @@
 """The tool frame on recorded motion: the per-frame optimum with the EE link's own axes against
 the robot's declared ``tool_axes`` (``python bench/tool_axes.py [--robots panda,so101]
-[--axes +z/+x,+z/+y] [--weights 0.67/0.33/1.34,0.01/0.2/1.34] [--step 5] [--starts 32]``).
+[--axes +z/+x,+z/+y] [--weights 0.67/0.33/1.34,0.1/2/13.4] [--step 5] [--starts 32]``).
 
 For each robot and tool frame, every ``step``-th frame of the shared BVH clips (right arm,
 torso frame, normalised onto the robot) is solved by a ``starts``-start multi-start; printed:
