@@ -63,7 +63,7 @@ def measure(name: str, axes: tuple[str, str], step: int = 5, starts: int = 32, m
     cfg = load_config(name)
     model = replace(cfg, tool_axes=axes).build(dtype=torch.float64)
     clips = clip_targets(model, max_frames=max_frames)
-    loss = cfg.loss if weights is None else replace(cfg.loss, **dict(zip(("alpha", "beta", "gamma"), map(float, weights))))
+    loss = cfg.loss.with_weights(weights)
     ori, approach, ee, upper, fore, floor = [], [], [], [], [], []
     for tg in clips.values():
         tg = tg[::step]

@@ -73,6 +73,7 @@ class OfflineConfig:
     device: str = "cpu"
     dtype: str = "float64"
     loss_kind: str | None = None  # None: the robot config's loss (exact by default)
+    loss_weights: tuple[float, float, float] | None = None  # (alpha, beta, gamma); None: the robot config's
     input: InputConfig = InputConfig()
     retarget: RetargetConfig = RetargetConfig()
     outputs: OutputConfig = OutputConfig()
@@ -298,7 +299,7 @@ def run_task(task: Task, progress=lambda n: None) -> TaskResult:
         model, rcfg, built_s = _model(cfg)
         if built_s is not None:
             took["model"] = built_s
-        loss = rcfg.loss if cfg.loss_kind is None else replace(rcfg.loss, kind=cfg.loss_kind)
+        loss = (rcfg.loss if cfg.loss_kind is None else replace(rcfg.loss, kind=cfg.loss_kind)).with_weights(cfg.loss_weights)
         t0 = time.perf_counter()
         clip = load_clip(task.path, cfg.input)
         check_usable(clip)

@@ -188,3 +188,32 @@ def test_the_cli_sets_a_passive_openmp_wait_policy_before_torch_loads():
     out = subprocess.run([sys.executable, "-c", code], env={**env, "OMP_WAIT_POLICY": "ACTIVE"}, capture_output=True,
                          text=True, check=True)  # fmt: skip
     assert out.stdout.strip() == "ACTIVE"
+
+
+def test_loss_weights_flag_sets_the_three_weights_and_rejects_anything_else(tmp_path, capsys):
+    from ocra_torch.app import cli
+    from ocra_torch.loss.terms import LossConfig
+
+    parse = cli.build_parser().parse_args
+    for command in (["demo"], ["live"], ["retarget", "x.bvh", "--out", "o"]):
+        assert parse([*command, "--loss-weights", "0.67, 0.33,1.34"]).loss_weights == (0.67, 0.33, 1.34)
+        assert parse(command).loss_weights is None  # the robot config's
+    for bad in ("1,2", "1,2,3,4", "1,x,3", "1,-2,3", "1,inf,3", "1,nan,3"):
+        with pytest.raises(SystemExit) as exc:
+            parse(["demo", "--loss-weights", bad])
+        assert exc.value.code == 2
+    assert "--loss-weights: expected three finite numbers >= 0" in capsys.readouterr().err
+    own = LossConfig(alpha=0.1, beta=2.0, gamma=13.4, kind="reference")
+    assert own.with_weights(None) is own
+    assert own.with_weights((0.67, 0.33, 1.34)) == LossConfig(kind="reference")  # the weights only: the kind stays
+    with pytest.raises(ValueError, match="three numbers"):
+        own.with_weights((1.0, 2.0))
+    with pytest.raises(ValueError, match="alpha"):
+        own.with_weights((-1.0, 2.0, 3.0))
+    # the demo with the paper's weights on the rx200 solves another loss than its own
+    runs = {}
+    for flag in ([], ["--loss-weights", "0.67,0.33,1.34"]):
+        out = tmp_path / ("paper" if flag else "own")
+        assert main(["demo", "--out", str(out), "--duration", "1", *flag]) == 0
+        runs[bool(flag)] = np.load(next(out.glob("*.npz")))["loss"]
+    assert not np.allclose(runs[True], runs[False])

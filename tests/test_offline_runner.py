@@ -236,3 +236,25 @@ def test_video_input_runs_through_the_camera_tracker(shared_dir, tmp_path):
     tr = read_npz(out / "mps_gesture_test_video" / "mps_gesture_test_video.npz")
     assert np.allclose(np.diff(tr.t_s), 1 / 25, atol=1e-3)
     assert np.isfinite(tr.q_rad[tr.valid]).all()
+
+
+def test_loss_weights_are_a_setting_the_outputs_depend_on(dataset, tmp_path):
+    """``loss_weights`` (``ocra retarget --loss-weights``, or the config file's key) replaces the
+    robot config's weights: the input is solved again (not skipped as complete) with another
+    loss, and the summary records the weights."""
+    d, cfg = dataset
+    out = tmp_path / "out"
+    base = load_offline_config(cfg)
+    quiet = dict(echo=lambda *a: None, show_progress=False)
+    clip = [str(d / "a.csv")]
+    assert [r.status for r in run_batch(clip, out, base, **quiet)] == ["done"]
+    loss_own = read_npz(out / "a" / "a.npz").loss
+    paper = replace(base, loss_weights=(0.67, 0.33, 1.34))
+    assert [r.status for r in run_batch(clip, out, paper, **quiet)] == ["done"]
+    assert not np.allclose(read_npz(out / "a" / "a.npz").loss, loss_own)
+    assert json.loads((out / "a" / "a.summary.json").read_text())["settings"]["loss_weights"] == [0.67, 0.33, 1.34]
+    assert [r.status for r in run_batch(clip, out, paper, **quiet)] == ["skipped"]
+    yaml_cfg = tmp_path / "weights.yaml"
+    yaml_cfg.write_text(Path(cfg).read_text() + "loss_weights: [0.67, 0.33, 1.34]\n")
+    assert load_offline_config(yaml_cfg).loss_weights == (0.67, 0.33, 1.34)
+    assert main(["retarget", *clip, "--out", str(out), "--config", str(cfg), "--quiet", "--loss-weights", "0.67,0.33,1.34"]) == 0

@@ -49,6 +49,22 @@ def _add_robot_args(p: argparse.ArgumentParser) -> None:
     _add_tool_axes_arg(p)
 
 
+def _add_loss_weights_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--loss-weights", type=_loss_weights, default=None, metavar="ALPHA,BETA,GAMMA",
+                   help="the loss weights: chain shape, orientation, EE position (default: the robot config's; docs/robots.md)")
+
+
+def _loss_weights(text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    try:
+        values = tuple(float(x) for x in parts)
+    except ValueError:
+        values = ()
+    if len(values) != 3 or not all(0 <= v < float("inf") for v in values):
+        raise argparse.ArgumentTypeError(f"expected three finite numbers >= 0, ALPHA,BETA,GAMMA (e.g. 0.1,2,13.4), got {text!r}")
+    return values
+
+
 def _tool_axes(text: str) -> tuple[str, str]:
     from ..model.rotations import tool_rotation
 
@@ -151,7 +167,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from ..retargeter import RetargeterConfig
 
     model, cfg = _load(args)
-    loss = replace(cfg.loss, kind=args.loss)
+    loss = replace(cfg.loss, kind=args.loss).with_weights(args.loss_weights)
     out = run_demo(model, args.out, loss, RetargeterConfig(warm_solver=args.warm_solver), args.fps, args.duration)
     print(format_summary(out))
     return 0 if out.trajectory.valid.any() else 1
@@ -212,7 +228,7 @@ def cmd_retarget(args: argparse.Namespace) -> int:
 
     cfg = load_offline_config(
         args.config, robot=args.robot, urdf=args.urdf, ee_link=args.ee, tool_axes=args.tool_axes, device=args.device, jobs=args.jobs,
-        ray_address=args.ray, loss_kind=args.loss,
+        ray_address=args.ray, loss_kind=args.loss, loss_weights=args.loss_weights,
     )
     if args.force:
         cfg = replace(cfg, force=True)
@@ -274,7 +290,7 @@ def cmd_live(args: argparse.Namespace) -> int:
         duration_s=args.duration,
         preview=args.preview,
     )
-    summary = run_live(model, cfg.loss, live, RetargeterConfig(warm_solver=args.warm_solver))
+    summary = run_live(model, cfg.loss.with_weights(args.loss_weights), live, RetargeterConfig(warm_solver=args.warm_solver))
     print(f"ocra live: {summary}")
     return 0 if summary.commanded > 0 else 1
 
@@ -287,6 +303,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="retarget the built-in demo motion onto a robot and write the trajectory")
     _add_robot_args(p)
+    _add_loss_weights_arg(p)
     p.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
     p.add_argument("--duration", type=float, default=8.0, help="motion length in seconds (default 8)")
     p.add_argument("--fps", type=float, default=30.0, help="frame rate (default 30)")
@@ -304,6 +321,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--urdf", default=None, help="any other arm: its URDF file (needs --ee)")
     p.add_argument("--ee", default=None, help="end-effector link name (with --urdf)")
     _add_tool_axes_arg(p)
+    _add_loss_weights_arg(p)
     p.add_argument("--out", required=True, help="output folder (one sub-folder per input)")
     p.add_argument("--mode", choices=("sequence", "multistart", "per-frame"), default=None, help="default: sequence")
     p.add_argument(
@@ -349,6 +367,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("live", help="camera/video/synthetic arm -> tracker -> retargeter -> rerun viewer, no ROS")
     _add_robot_args(p)
+    _add_loss_weights_arg(p)
     p.add_argument("--source", default="webcam", help="synthetic | webcam | webcam:N | oakd | oakd:rgb | VIDEO | images")
     p.add_argument("--viewer", choices=("spawn", "serve", "save"), default="spawn", help="native viewer, web viewer, or --rrd file")
     p.add_argument("--rrd", default=None, help="with --viewer save: the .rrd file to write")

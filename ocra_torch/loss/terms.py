@@ -17,7 +17,7 @@ segments and at exact matches.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import torch
@@ -48,6 +48,15 @@ class LossConfig:
             raise ValueError(f"softmin_k_per_m must be finite and > 0, got {self.softmin_k_per_m}")
         if not self.softmin_power >= 1:
             raise ValueError(f"softmin_power must be >= 1, got {self.softmin_power}")
+
+    def with_weights(self, weights) -> "LossConfig":
+        """This config with the weights ``(alpha, beta, gamma)`` (None: unchanged)."""
+        if weights is None:
+            return self
+        if len(weights) != 3:
+            raise ValueError(f"loss weights are (alpha, beta, gamma): three numbers, got {tuple(weights)}")
+        alpha, beta, gamma = (float(w) for w in weights)
+        return replace(self, alpha=alpha, beta=beta, gamma=gamma)
 
 
 class LossTerms(NamedTuple):
