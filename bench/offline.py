@@ -31,6 +31,7 @@ from ..loss.objective import ee_error_m
 from ..parity.inputs import reference_args
 from ..model.robot import RobotModel
 from ..solvers.lbfgs import LbfgsConfig, MultiStartResult, lbfgs_multistart, sweep_refine
+from .config import REFERENCE_LOSS
 from .workloads import stream_targets
 
 LOSS_TOL = 1e-9  # "equal": within this of the reference's final loss
@@ -59,7 +60,6 @@ def bench_offline(
     chunk: int,
     ref=None,
     ref_model: RobotModel | None = None,
-    ref_weights: LossConfig | None = None,
     lbfgs_iters: int = 60,
     backend: str = "auto",
     sweep_first_iters: int = 10,
@@ -67,11 +67,11 @@ def bench_offline(
 ) -> dict:
     """Frames/s and final losses on the long sequence (module docstring). ``ref_model``: the model
     with the reference's chain (both sides of the loss comparison use it); ``model`` (the default
-    chain) runs the exact-loss part. ``ref_weights``: the loss weights of the reference-loss part
-    (default ``loss``'s; ``ocra bench`` gives the reference's own, ``bench.config.REFERENCE_LOSS``)."""
+    chain) runs the exact-loss part; the reference-loss part runs the reference's own loss and
+    weights (``bench.config.REFERENCE_LOSS``), as the quality bench does."""
     ref_model = ref_model or model
     m_ref = ref_model
-    ref_loss = replace(ref_weights or loss, kind="reference")
+    ref_loss = REFERENCE_LOSS
     q_true, tg = stream_targets(m_ref.to(torch.float64, "cpu"), frames)
     home = m_ref.home_q()[None]
     lb = LbfgsConfig(num_starts=k, max_iter=lbfgs_iters, restart_every=20, backend=backend)

@@ -154,7 +154,7 @@ def _run_suite(name: str, model: RobotModel, rcfg, cfg: BenchConfig, device, ech
         echo(f"  {name} live: {time.perf_counter() - t0:.0f} s")
     if "offline" in cfg.sections:
         t0 = time.perf_counter()
-        out["offline"] = bench_offline(model, loss, cfg.offline_frames, cfg.offline_k, cfg.offline_chunk, ref, m_ref, rcfg_ref.loss,
+        out["offline"] = bench_offline(model, loss, cfg.offline_frames, cfg.offline_k, cfg.offline_chunk, ref, m_ref,
                                        backend=cfg.backend)
         targets += offline_targets(out["offline"])
         echo(f"  {name} offline: {time.perf_counter() - t0:.0f} s")

@@ -39,6 +39,7 @@ import torch
 from ..io.atomic import atomic_write_text, remove_stale_temps, temp_prefix
 from ..config import from_dict, load_yaml
 from ..device import check_device
+from ..loss.terms import LossConfig
 from .inputs import VIDEO_SUFFIXES, InputConfig, MotionClip, input_kind, load_clip
 from .outputs import (
     OUTPUT_SWITCHES,
@@ -90,6 +91,8 @@ class OfflineConfig:
             raise ValueError(f"threads_per_job must be an integer >= 1 or null, got {self.threads_per_job}")
         if self.dtype not in ("float64", "float32"):
             raise ValueError(f"dtype must be 'float64' or 'float32', got {self.dtype!r}")
+        if self.loss_weights is not None:
+            LossConfig().with_weights(self.loss_weights)  # the loss's own checks of the weights, before any input is read
 
 
 def load_offline_config(path: str | Path | None, **overrides) -> OfflineConfig:

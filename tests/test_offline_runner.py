@@ -257,4 +257,11 @@ def test_loss_weights_are_a_setting_the_outputs_depend_on(dataset, tmp_path):
     yaml_cfg = tmp_path / "weights.yaml"
     yaml_cfg.write_text(Path(cfg).read_text() + "loss_weights: [0.67, 0.33, 1.34]\n")
     assert load_offline_config(yaml_cfg).loss_weights == (0.67, 0.33, 1.34)
+    # bad weights are an error when the config is made, before any input is read
+    for bad, match in (((-1.0, 0.33, 1.34), "alpha"), ((0.67, 0.33), "three numbers")):
+        with pytest.raises(ValueError, match=match):
+            replace(base, loss_weights=bad)
+    yaml_cfg.write_text(Path(cfg).read_text() + "loss_weights: [0.67, .nan, 1.34]\n")
+    with pytest.raises(ValueError, match="beta"):
+        load_offline_config(yaml_cfg)
     assert main(["retarget", *clip, "--out", str(out), "--config", str(cfg), "--quiet", "--loss-weights", "0.67,0.33,1.34"]) == 0
