@@ -41,6 +41,7 @@ from .solvers.slsqp import SlsqpConfig, SlsqpSolver
 WARM_SOLVERS = ("lbfgs", "slsqp")
 WARM_STARTS = ("predict", "previous")
 SAME_RAD = 1e-9  # a command this close to the solution (every joint) is the solution: not limited
+KEEP_REL, KEEP_ABS = 1e-6, 1e-12  # a warm solution replaces the previous one where better by more than this
 
 
 @dataclass(frozen=True)
@@ -276,7 +277,7 @@ class Retargeter:
         elif target.p_hand_m.dtype != torch.float64 or target.p_hand_m.device.type != "cpu":
             target = target.to(dtype=torch.float64, device="cpu")
         dt = self._step_dt(t_s)
-        switched, alt_loss = False, math.nan
+        switched, alt_loss, q_terms = False, math.nan, None
         try:  # a solver failure must never escape into a control loop
             if mode == "multistart":
                 seed = self._last_cmd if self._last_cmd is not None else self._model64.home_q_np()
@@ -298,6 +299,13 @@ class Retargeter:
                     if not w.accepted:
                         return self._fail("solver: warm L-BFGS gave a non-finite loss", t0, mode)
                     q, f_q = w.q_rad, w.loss
+                # the previous solution stays unless the new one is better at this target (a still
+                # target gives a still solution: no drift along a flat valley of a redundant arm)
+                q_terms = w.terms if self._fused and self._slsqp is None else None
+                f_new = q_terms[0] if q_terms is not None else f_q
+                prev_terms = self._terms(self._warm, target, tgt)
+                if not prev_terms[0] > f_new + KEEP_REL * abs(prev_terms[0]) + KEEP_ABS:
+                    q, f_q, q_terms = self._warm, prev_terms[0], prev_terms
                 if self._hyp is not None:
                     q_in = self._clip(q)
                     h = self._hyp.update(target, tgt, q_in, f_q, dt if dt > 0 else self.cfg.default_dt_s)
@@ -309,8 +317,8 @@ class Retargeter:
                 return self._fail("solver: non-finite solution", t0, mode)
             q = self._clip(q)
             cmd, limited = self._command(q, dt, jump=switched or mode == "multistart", stale=stale)
-            if self._fused and mode == "warm" and not switched and not limited:
-                terms = w.terms  # the kernel's terms at the solution, which is the command
+            if mode == "warm" and q_terms is not None and not switched and not limited:
+                terms = q_terms  # the terms at the solution, which is the command
             else:
                 terms = self._terms(cmd, target, tgt)
         except Exception as exc:

@@ -364,6 +364,46 @@ def test_a_still_arm_gives_a_still_robot(rx200):
     assert travel["raw"] > 20 * travel["filtered"], travel
 
 
+def _still_targets(model, T, noise_m, noise_rad, seed=0):
+    """A still arm (the pose of the test above) with Gaussian noise on the keypoints (noise_m per
+    coordinate) and on the hand orientation (noise_rad per rotation axis), normalised onto ``model``."""
+    from scipy.spatial.transform import Rotation
+
+    from ocra_torch.targets.normalize import normalize_to_robot
+
+    rng = np.random.default_rng(seed)
+    s, e, h = np.array([0.0, -0.2, 1.4]), np.array([0.08, -0.22, 1.15]), np.array([0.33, -0.22, 1.12])
+    noisy = [p + rng.normal(0.0, noise_m, (T, 3)) for p in (s, e, h)]
+    quat = (Rotation.from_rotvec(rng.normal(0.0, noise_rad, (T, 3))) * Rotation.from_euler("y", 0.4)).as_quat()
+    return normalize_to_robot(HumanFrames.from_arrays(*noisy, quat), model.proportions())
+
+
+def test_a_still_target_gives_a_still_solution_on_a_redundant_arm(monkeypatch):
+    """The panda's warm solve on one target, frame after frame: a flat valley of its seven joints
+    let each solve move the joints by milliradians at an equal loss, so a still target gave a
+    drifting robot. The previous solution is kept where the new one is not better by more than
+    ``KEEP_REL``: from the second warm frame on the solution is the same bit for bit, and the
+    loss never rises. Without the rule it drifts."""
+    import ocra_torch.retargeter as retargeter
+
+    model, cfg = load_robot("panda")
+    target = _still_targets(model, 1, 0.0, 0.0)[0]
+    rc = RetargeterConfig(command=None, filter=None)
+
+    def solutions():
+        rt = Retargeter(model, cfg.loss, rc)
+        res = [rt.solve(target, k / 30.0) for k in range(40)]
+        assert all(r.ok for r in res)
+        return np.array([r.q_solution_rad for r in res]), np.array([r.loss for r in res])
+
+    q, loss = solutions()
+    assert all(np.array_equal(q[k], q[2]) for k in range(2, 40))
+    assert np.all(np.diff(loss[1:]) <= 0.0)
+    monkeypatch.setattr(retargeter, "KEEP_REL", -np.inf)  # the rule off: every warm solution taken
+    q_free, _ = solutions()
+    assert np.abs(np.diff(q_free[1:], axis=0)).max() > 1e-4
+
+
 @pytest.mark.parametrize("robot", ["rx200", "panda"])
 def test_a_shared_clip_live_keeps_the_limits_and_cuts_the_jerk(robot, shared_dir):
     """A shared motion clip (a person calling, 5.7 s at 30 Hz) through the default Retargeter: zero
