@@ -96,6 +96,49 @@ def test_after_a_reach_the_band_reopens_and_the_arm_is_still_again(seed):
     assert path_m(y[2 * n0 :, 6:9]) <= 0.02
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_a_still_hand_whose_orientation_jitters_by_ten_degrees_holds_still(seed):
+    """A camera's hand landmarks: 0.17 rad (10 deg) of jitter per rotation axis, 17 deg RMS angle,
+    at 30 Hz. The fixed 0.1 rad band cannot hold that; the band over the estimated jitter does:
+    from 1 s on the output orientation travels under 3 deg in 9 s (without it, above 1 rad)."""
+    t, x = noisy_still(seed, noise_rad=0.17)
+    y = run(x, t)
+    y_fixed = run(x, t, FilterConfig(noise_band=0.0, noise_release=0.0))
+    settled = slice(30, None)
+    assert angle_rad(y_fixed[settled][1:, 9:], y_fixed[settled][:-1, 9:]).sum() > 1.0
+    assert angle_rad(y[settled][1:, 9:], y[settled][:-1, 9:]).sum() < math.radians(3.0)
+    assert np.allclose(np.linalg.norm(y[:, 9:], axis=1), 1.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("sigma_rad", [0.02, 0.1, 0.2])
+def test_the_orientation_jitter_estimate_measures_white_noise(sigma_rad):
+    """Rotation-vector noise of sigma per axis has an RMS angle of sqrt(3) sigma; after 4 s the
+    estimate is within 20 % of it (3 seeds; 10-15 % high with the default time constants)."""
+    for seed in range(3):
+        t, x = noisy_still(seed, seconds=4.0, noise_rad=sigma_rad)
+        f = TargetFilter(FilterConfig(), ARM_M)
+        assert f.orientation_jitter_rad == 0.0
+        for k in range(len(t)):
+            f(x[k], float(t[k]))
+        assert f.orientation_jitter_rad == pytest.approx(math.sqrt(3) * sigma_rad, rel=0.2)
+
+
+def test_a_smooth_rotation_is_not_taken_for_jitter():
+    """A noise-free rotation at 2 rad/s: the jitter estimate stays below 1e-3 rad (third
+    differences of a smooth motion), so the band and release speed are the fixed ones: the
+    output is that of the filter without the jitter estimate to within 1e-5."""
+    T = 90
+    t = np.arange(T) / FPS
+    x = np.tile(POSE, (T, 1))
+    half = t * 2.0 / 2  # half the angle about z
+    x[:, 9:] = np.stack([np.zeros(T), np.zeros(T), np.sin(half), np.cos(half)], axis=1)
+    f = TargetFilter(FilterConfig(), ARM_M)
+    y = np.stack([f(x[k], float(t[k])) for k in range(T)])
+    assert f.orientation_jitter_rad < 1e-3
+    y_fixed = run(x, t, FilterConfig(noise_band=0.0, noise_release=0.0))
+    assert np.abs(y - y_fixed).max() < 1e-5
+
+
 def test_a_plain_one_euro_filter_would_not_hold_the_arm_still():
     """The deadband is what makes the output still: without it the filtered jitter moves on."""
     t, x = noisy_still(0)
@@ -301,7 +344,8 @@ def test_the_output_stays_among_the_inputs(seed, n, scale, dt):
     "name,bad",
     [("min_cutoff_hz", 0.0), ("beta", -1.0), ("d_cutoff_hz", math.inf), ("deadband", 1.0), ("release_speed", 0.0),
      ("beta_rot", math.nan), ("deadband_rad", 4.0), ("release_speed_radps", -2.0), ("default_dt_s", 0.0),
-     ("reset_after_s", -1.0), ("deadband", True), ("beta", "4")],
+     ("reset_after_s", -1.0), ("deadband", True), ("beta", "4"), ("noise_band", -1.0), ("noise_release", math.inf),
+     ("noise_rise_s", 0.0), ("noise_fall_s", -0.1)],
 )
 def test_config_errors_name_the_field_and_its_range(name, bad):
     with pytest.raises(ValueError, match=rf"FilterConfig\.{name} must be a number"):

@@ -71,6 +71,13 @@ class FilterConfig:
     * ``regrow_s``: how long the closed band takes to reopen once the keypoint is slower.
     * ``beta_rot`` (Hz per rad/s), ``deadband_rad``, ``release_speed_radps`` (rad/s): the same
       for the hand orientation.
+    * ``noise_band``, ``noise_release``: the hand orientation's deadband is at least
+      ``noise_band`` times the jitter of the raw orientation (its estimated standard deviation,
+      rad), and its release speed is raised by ``noise_release`` times the speed that jitter
+      alone gives the filtered orientation: a still hand whose orientation jitters by several
+      degrees (a camera's hand landmarks) holds still. The jitter is estimated from third
+      differences, rising over ``noise_rise_s`` and falling over ``noise_fall_s``; on smooth
+      motion it stays far below the fixed band. 0: the fixed band and release speed alone.
     * ``default_dt_s``: the frame period assumed for frames without a time stamp.
     * ``reset_after_s``: a longer gap between frames restarts the filter (the first frame after
       it passes through unfiltered), as the retargeter treats such a gap as a lost stream.
@@ -88,6 +95,10 @@ class FilterConfig:
     release_speed_radps: float = 0.3
     default_dt_s: float = 1.0 / 30.0
     reset_after_s: float = 0.5
+    noise_band: float = 2.0
+    noise_release: float = 2.0
+    noise_rise_s: float = 2.0
+    noise_fall_s: float = 0.2
 
     def __post_init__(self) -> None:
         finite = math.isfinite
@@ -104,6 +115,10 @@ class FilterConfig:
             "release_speed_radps": ("> 0 rad/s (inf: a plain backlash)", lambda v: 0 < v),
             "default_dt_s": ("> 0 s", lambda v: 0 < v and finite(v)),
             "reset_after_s": ("> 0 s (inf: never)", lambda v: 0 < v),
+            "noise_band": (">= 0 (0: off)", lambda v: 0 <= v and finite(v)),
+            "noise_release": (">= 0 (0: off)", lambda v: 0 <= v and finite(v)),
+            "noise_rise_s": ("> 0 s", lambda v: 0 < v and finite(v)),
+            "noise_fall_s": ("> 0 s", lambda v: 0 < v and finite(v)),
         }
         for f in fields(self):
             v = getattr(self, f.name)
@@ -143,6 +158,7 @@ class TargetFilter:
         v = cfg.release_speed * arm_m
         self._release = (v, v, v, cfg.release_speed_radps)
         self._regrow = tuple(w / cfg.regrow_s for w in self._full)
+        self._jitter_scale = 1.0 / _jitter_bias(cfg.noise_rise_s / cfg.noise_fall_s)
         self.reset()
 
     def reset(self) -> None:
@@ -153,6 +169,9 @@ class TargetFilter:
         self._out: list[float] = []  # output after the deadband (13)
         self._band = list(self._full)  # present width of each deadband
         self._t: float | None = None
+        self._q_raw: list[list[float]] = []  # the last three raw quaternions (the jitter estimate)
+        self._noise_var = 0.0  # the raw quaternion's jitter variance (sum over its components)
+        self._noise_n = 0  # samples in that estimate
 
     def __call__(self, packed: np.ndarray, t_s: float | None = None) -> np.ndarray:
         x = np.asarray(packed, dtype=np.float64)
@@ -179,6 +198,9 @@ class TargetFilter:
         # the input quaternion in the filtered one's hemisphere (the same rotation)
         if z[9] * xf[9] + z[10] * xf[10] + z[11] * xf[11] + z[12] * xf[12] < 0.0:
             z[9], z[10], z[11], z[12] = -z[9], -z[10], -z[11], -z[12]
+        noisy = cfg.noise_band > 0.0 or cfg.noise_release > 0.0
+        if noisy:
+            self._update_jitter(z[9:13], dt)
         r = _TWO_PI * dt * cfg.d_cutoff_hz
         a_d = r / (1.0 + r)
         k_dt, f_min, beta = _TWO_PI * dt, cfg.min_cutoff_hz, self._beta
@@ -218,7 +240,16 @@ class TargetFilter:
         speed[3] = 2.0 * math.sqrt(s0 * s0 + s1 * s1 + s2 * s2 + s3 * s3)  # angular speed
         n = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
         xf[9], xf[10], xf[11], xf[12] = q0 / n, q1 / n, q2 / n, q3 / n
-        self._deadband(speed, dt)
+        full, release, regrow = self._full, self._release, self._regrow
+        if noisy and self._noise_var > 0.0:  # the orientation's band and release speed over its jitter
+            sd = math.sqrt(self._noise_var * self._jitter_scale)
+            r0 = k_dt * f_min
+            a0 = r0 / (1.0 + r0)  # the smoothing at rest
+            rot_band = max(full[3], 2.0 * cfg.noise_band * sd)
+            rot_release = release[3] + 2.0 * cfg.noise_release * sd * a0 * math.sqrt(a_s / (2.0 - a_s)) * inv_dt
+            full, release = (*full[:3], rot_band), (*release[:3], rot_release)
+            regrow = (*regrow[:3], rot_band / cfg.regrow_s)
+        self._deadband(speed, dt, full, release, regrow)
         return np.array(self._out)
 
     def _start(self, z: list[float], t_s: float | None) -> np.ndarray:
@@ -228,10 +259,40 @@ class TargetFilter:
         self._out = list(z)
         self._band = list(self._full)
         self._t = t_s
+        self._q_raw, self._noise_var, self._noise_n = [z[9:13]], 0.0, 0
         return np.array(z)
 
-    def _deadband(self, speed: list[float], dt: float) -> None:
-        xf, out, width, full, release, regrow = self._x, self._out, self._band, self._full, self._release, self._regrow
+    @property
+    def orientation_jitter_rad(self) -> float:
+        """The estimated standard deviation of the raw hand orientation's jitter (rad; 0 before
+        four frames)."""
+        return 2.0 * math.sqrt(self._noise_var * self._jitter_scale)
+
+    def _update_jitter(self, q: list[float], dt: float) -> None:
+        """The jitter variance from the third difference of the raw quaternions (in the filtered
+        one's hemisphere): white noise of variance s^2 a component gives 20 s^2 there, smooth
+        motion little. The mean of the samples at first, then rising over ``noise_rise_s`` and
+        falling over ``noise_fall_s``, so a burst of motion hardly lifts it."""
+        hist = self._q_raw
+        if len(hist) == 3:
+            (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3) = hist
+            e0 = q[0] - 3.0 * (c0 - b0) - a0
+            e1 = q[1] - 3.0 * (c1 - b1) - a1
+            e2 = q[2] - 3.0 * (c2 - b2) - a2
+            e3 = q[3] - 3.0 * (c3 - b3) - a3
+            d = (e0 * e0 + e1 * e1 + e2 * e2 + e3 * e3) / 20.0
+            var = self._noise_var
+            self._noise_n = n = self._noise_n + 1
+            rate = dt / (self.cfg.noise_rise_s if d > var else self.cfg.noise_fall_s)
+            if rate < 1.0 / n:
+                rate = 1.0 / n
+            self._noise_var = var + (rate if rate < 1.0 else 1.0) * (d - var)
+            hist[0], hist[1], hist[2] = hist[1], hist[2], q
+        else:
+            hist.append(q)
+
+    def _deadband(self, speed: list[float], dt: float, full, release, regrow) -> None:
+        xf, out, width = self._x, self._out, self._band
         for g, lo in enumerate(_KEYPOINTS):
             i1, i2 = lo + 1, lo + 2
             d0, d1, d2 = xf[lo] - out[lo], xf[i1] - out[i1], xf[i2] - out[i2]
@@ -263,6 +324,30 @@ class TargetFilter:
         q0, q1, q2, q3 = wa * out[9] + wb * xf[9], wa * out[10] + wb * xf[10], wa * out[11] + wb * xf[11], wa * out[12] + wb * xf[12]
         n = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
         out[9:13] = (q0 / n, q1 / n, q2 / n, q3 / n)
+
+
+def _jitter_bias(rise_over_fall: float) -> float:
+    """Where the jitter estimate settles on white noise, as a fraction of the true variance: an
+    average that rises ``rise_over_fall`` times slower than it falls settles at the ``c`` with
+    ``E[(X - c)+] = rise_over_fall E[(c - X)+]``, ``X`` the squared third difference over its mean:
+    chi-square with 3 degrees of freedom over 3 (a rotation's three axes). Bisection on the
+    closed-form partial expectation ``E[(X - c)+] = S5(3 c) - c S3(3 c)`` (chi-square survivals)."""
+
+    def s3(x):  # chi-square survival, 3 and 5 degrees of freedom
+        return math.erfc(math.sqrt(x / 2)) + math.sqrt(x / 2) * math.exp(-x / 2) / math.gamma(1.5)
+
+    def above(c):
+        x = 3.0 * c
+        return s3(x) + (x / 2) ** 1.5 * math.exp(-x / 2) / math.gamma(2.5) - c * s3(x)
+
+    lo, hi = 1e-9, 50.0
+    for _ in range(100):
+        c = 0.5 * (lo + hi)
+        if above(c) > rise_over_fall * (c - 1.0 + above(c)):
+            lo = c
+        else:
+            hi = c
+    return 0.5 * (lo + hi)
 
 
 def filter_frames(packed: np.ndarray, t_s: np.ndarray | None, cfg: FilterConfig, arm_m: float) -> np.ndarray:
