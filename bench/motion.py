@@ -59,9 +59,11 @@ and judged on them filtered by its settings (:func:`live_inputs`), never filtere
 little forward, forearm forward, palm down) with seeded Gaussian noise of ``still_noise_m``
 (1 cm) per axis on the shoulder, elbow and wrist, ``still_s`` (10 s) at ``still_hz`` (30 Hz);
 the hand frame from the knuckles (``tracking.axes.hand_frame``), which follow the wrist (the
-target row) or carry the same noise of their own (the "noisy hand frame" row, about 9 degrees
-of orientation jitter); normalised like a clip and streamed through the live ``Retargeter``;
-reported: the gripper's (EE's) path length over the commands, cm.
+first row) or carry the same noise of their own (the "noisy hand frame" row: knuckles 6 cm
+apart, about 18 degrees RMS of orientation jitter); both are target rows; normalised like a clip
+and streamed through the live ``Retargeter``; reported: the gripper's (EE's) path length over
+the commands, cm, over the whole time and from the first second on (after the filter's
+estimate of the orientation jitter has settled).
 """
 
 from __future__ import annotations
@@ -98,6 +100,7 @@ BEST, LIVE, OFFLINE, REFERENCE = "per-frame best", "live", "offline", "reference
 PI_COPY = "offline, +-pi copy"  # robots with joints of 2 pi range or more: the offline mode on a one-turn copy
 METHODS = (BEST, LIVE, OFFLINE, REFERENCE, PI_COPY)
 STILL_ARM = "still arm"
+NOISY_HAND = ", noisy hand frame"
 ALL_CLIPS = "all clips"
 AT_LIMIT_TOL_RAD = 1e-3  # a joint this close to a finite limit is "at the limit"
 # the Retargeter reports a move to another IK branch (the live multi-hypothesis search)
@@ -469,7 +472,7 @@ def still_arm_frames(seconds: float = 10.0, hz: float = 30.0, noise_m: float = 0
     """``(t_s (T,), frames (T,))``: a right arm held still (``_STILL_POSE_M``) with seeded Gaussian
     noise of ``noise_m`` per axis on the shoulder, elbow and wrist (the target hand). The hand
     frame is ``tracking.axes.hand_frame`` of the knuckles: noise-free, or (``noisy_hand``) from
-    knuckles with the same noise (at 9 cm from the wrist, about 9 degrees of jitter)."""
+    knuckles with the same noise (6 cm apart: about 18 degrees RMS of orientation jitter)."""
     from ..tracking.axes import hand_frame, rotation_to_quat_xyzw
 
     T = int(round(seconds * hz))
@@ -498,9 +501,11 @@ def still_arm_row(model: RobotModel, loss: LossConfig, cfg: MotionBenchConfig, n
         p_ee = model.link_positions(torch.as_tensor(q[ok]), [model.ee_link])[:, 0].numpy()
     continuous = ~model.bounded.cpu().numpy()
     return {
-        "robot": model.name, "clip": STILL_ARM + (", noisy hand frame" if noisy_hand else ""), "method": LIVE,
+        "robot": model.name, "clip": STILL_ARM + (NOISY_HAND if noisy_hand else ""), "method": LIVE,
         "frames": len(t_s), "seconds": float(cfg.still_s), "noise_m": float(cfg.still_noise_m),
         "gripper_travel_cm": 100.0 * path_length_m(p_ee), "joint_travel_rad": joint_travel(q, continuous),
+        # from the first second on: what is left once the filter's estimate of the jitter has settled
+        "settled_travel_cm": 100.0 * path_length_m(p_ee[int(round(cfg.still_hz)) :]),
         "velocity_violations": int(velocity_violations(q, t_s, model.velocity_np, continuous).sum()),
         "frames_per_s": len(t_s) / run.solve_s if run.solve_s > 0 else math.inf, **run.extra,
     }  # fmt: skip
@@ -613,9 +618,10 @@ def motion_targets(rows: list[dict]) -> list[dict]:
             worst = max(pairs, key=lambda rc: rc[0]["joint_travel_rad"] / rc[1]["joint_travel_rad"])
             add(f"{robot}: offline joint travel / the +-pi copy's, worst clip ({worst[0]['clip']})",
                 worst[0]["joint_travel_rad"] / worst[1]["joint_travel_rad"], 1.05)  # fmt: skip
-        still = _row(rows, robot, STILL_ARM, LIVE)
-        if still is not None:
-            add(f"{robot}: still arm, gripper travel per {still['seconds']:g} s (cm)", still["gripper_travel_cm"], 2.0)
+        for clip in (STILL_ARM, STILL_ARM + NOISY_HAND):
+            still = _row(rows, robot, clip, LIVE)
+            if still is not None:
+                add(f"{robot}: {clip}, gripper travel per {still['seconds']:g} s (cm)", still["gripper_travel_cm"], 2.0)
     return out
 
 
@@ -656,11 +662,12 @@ def format_markdown(res: dict) -> str:
         lines.append("")
     still = [r for r in rows if r["clip"].startswith(STILL_ARM)]
     if still:
-        lines += ["#### Still arm (live)", "", "| robot | input | gripper travel cm | joint travel rad | velocity violations | switches | frames/s |",
-                  "|---|---|---|---|---|---|---|"]  # fmt: skip
+        lines += ["#### Still arm (live)", "", "| robot | input | gripper travel cm | from 1 s on, cm | joint travel rad | velocity violations | "
+                  "switches | frames/s |", "|---|---|---|---|---|---|---|---|"]  # fmt: skip
         for r in still:
             lines.append(f"| {r['robot']} | {r['clip']}, {r['frames']} frames over {r['seconds']:g} s, noise {100 * r['noise_m']:g} cm | "
-                         f"{_f(r['gripper_travel_cm'], 2)} | {_f(r['joint_travel_rad'], 2)} | {r['velocity_violations']} | "
+                         f"{_f(r['gripper_travel_cm'], 2)} | {_f(r['settled_travel_cm'], 2)} | {_f(r['joint_travel_rad'], 2)} | "
+                         f"{r['velocity_violations']} | "
                          f"{r.get('switches', '-')} | {_f(r['frames_per_s'], 0)} |")  # fmt: skip
         lines.append("")
     if res.get("targets"):
