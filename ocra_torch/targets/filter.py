@@ -72,8 +72,8 @@ class FilterConfig:
     * ``beta_rot`` (Hz per rad/s), ``deadband_rad``, ``release_speed_radps`` (rad/s): the same
       for the hand orientation.
     * ``noise_band``, ``noise_release``: the hand orientation's deadband is at least
-      ``noise_band`` times the jitter of the raw orientation (its estimated standard deviation,
-      rad), and its release speed is raised by ``noise_release`` times the speed that jitter
+      ``noise_band`` times the jitter of the raw orientation (its estimated RMS angle, rad:
+      :attr:`TargetFilter.orientation_jitter_rad`), and its release speed is raised by ``noise_release`` times the speed that jitter
       alone gives the filtered orientation: a still hand whose orientation jitters by several
       degrees (a camera's hand landmarks) holds still. The jitter is estimated from third
       differences, rising over ``noise_rise_s`` and falling over ``noise_fall_s``; on smooth
@@ -264,8 +264,8 @@ class TargetFilter:
 
     @property
     def orientation_jitter_rad(self) -> float:
-        """The estimated standard deviation of the raw hand orientation's jitter (rad; 0 before
-        four frames)."""
+        """The estimated RMS angle of the raw hand orientation's jitter (rad; 0 before four frames;
+        on white noise 10-15 % high with the default time constants)."""
         return 2.0 * math.sqrt(self._noise_var * self._jitter_scale)
 
     def _update_jitter(self, q: list[float], dt: float) -> None:
