@@ -125,8 +125,8 @@ def test_the_orientation_jitter_estimate_measures_white_noise(sigma_rad):
 
 def test_a_smooth_rotation_is_not_taken_for_jitter():
     """A noise-free rotation at 2 rad/s: the jitter estimate stays below 1e-3 rad (third
-    differences of a smooth motion), so the band and release speed are the fixed ones: the
-    output is that of the filter without the jitter estimate to within 1e-5."""
+    differences of a smooth motion), far inside the fixed band, so the band and release speed are
+    the fixed ones: the output is that of the filter without the jitter estimate, exactly."""
     T = 90
     t = np.arange(T) / FPS
     x = np.tile(POSE, (T, 1))
@@ -136,7 +136,7 @@ def test_a_smooth_rotation_is_not_taken_for_jitter():
     y = np.stack([f(x[k], float(t[k])) for k in range(T)])
     assert f.orientation_jitter_rad < 1e-3
     y_fixed = run(x, t, FilterConfig(noise_band=0.0, noise_release=0.0))
-    assert np.abs(y - y_fixed).max() < 1e-5
+    assert np.array_equal(y, y_fixed)
 
 
 def test_a_plain_one_euro_filter_would_not_hold_the_arm_still():
@@ -501,6 +501,14 @@ def test_lag_on_the_shared_clips(shared_clips):
         # measured 0.036-0.049 L (hand) and 5.7 deg rms / 3.0 deg median (orientation) on these clips
         assert rms(h) < 0.06 * L and rms(e) < 0.06 * L and np.percentile(h, 95) < 1.2 * FilterConfig().deadband * L
         assert rms(o) < 8.0 and np.median(o) < 4.0
+    # clean mocap: the orientation's jitter estimate (at most 5 degrees, from fast motion) never
+    # widens the band, so the default filter is the fixed-band one exactly
+    fixed = FilterConfig(noise_band=0.0, noise_release=0.0)
+    for _, c in shared_clips:
+        model = load_robot("rx200")[0]
+        a, _ = prepare_targets(model, c.frames, RetargetConfig(), c.t_s)
+        b, _ = prepare_targets(model, c.frames, RetargetConfig(filter=fixed), c.t_s)
+        assert np.array_equal(a.packed(), b.packed(), equal_nan=True)
 
 
 @pytest.mark.parametrize("name", BUILT_INS)

@@ -241,11 +241,13 @@ class TargetFilter:
         n = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
         xf[9], xf[10], xf[11], xf[12] = q0 / n, q1 / n, q2 / n, q3 / n
         full, release, regrow = self._full, self._release, self._regrow
-        if noisy and self._noise_var > 0.0:  # the orientation's band and release speed over its jitter
-            sd = math.sqrt(self._noise_var * self._jitter_scale)
+        # where the jitter is wider than the orientation's fixed band: the band and the release
+        # speed over it (below that, the fixed ones: smooth motion is filtered as without this)
+        sd = math.sqrt(self._noise_var * self._jitter_scale) if noisy else 0.0
+        if 2.0 * cfg.noise_band * sd > full[3]:
             r0 = k_dt * f_min
             a0 = r0 / (1.0 + r0)  # the smoothing at rest
-            rot_band = max(full[3], 2.0 * cfg.noise_band * sd)
+            rot_band = 2.0 * cfg.noise_band * sd
             rot_release = release[3] + 2.0 * cfg.noise_release * sd * a0 * math.sqrt(a_s / (2.0 - a_s)) * inv_dt
             full, release = (*full[:3], rot_band), (*release[:3], rot_release)
             regrow = (*regrow[:3], rot_band / cfg.regrow_s)
