@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from functools import lru_cache
 
 import numpy as np
 
@@ -159,6 +160,7 @@ class TargetFilter:
         self._release = (v, v, v, cfg.release_speed_radps)
         self._regrow = tuple(w / cfg.regrow_s for w in self._full)
         self._jitter_scale = 1.0 / _jitter_bias(cfg.noise_rise_s / cfg.noise_fall_s)
+        self._noisy = cfg.noise_band > 0.0 or cfg.noise_release > 0.0  # the jitter estimate runs
         self.reset()
 
     def reset(self) -> None:
@@ -198,8 +200,7 @@ class TargetFilter:
         # the input quaternion in the filtered one's hemisphere (the same rotation)
         if z[9] * xf[9] + z[10] * xf[10] + z[11] * xf[11] + z[12] * xf[12] < 0.0:
             z[9], z[10], z[11], z[12] = -z[9], -z[10], -z[11], -z[12]
-        noisy = cfg.noise_band > 0.0 or cfg.noise_release > 0.0
-        if noisy:
+        if self._noisy:
             self._update_jitter(z[9:13], dt)
         r = _TWO_PI * dt * cfg.d_cutoff_hz
         a_d = r / (1.0 + r)
@@ -243,12 +244,12 @@ class TargetFilter:
         full, release, regrow = self._full, self._release, self._regrow
         # where the jitter is wider than the orientation's fixed band: the band and the release
         # speed over it (below that, the fixed ones: smooth motion is filtered as without this)
-        sd = math.sqrt(self._noise_var * self._jitter_scale) if noisy else 0.0
-        if 2.0 * cfg.noise_band * sd > full[3]:
+        jitter = self.orientation_jitter_rad if self._noisy else 0.0
+        if cfg.noise_band * jitter > full[3]:
             r0 = k_dt * f_min
             a0 = r0 / (1.0 + r0)  # the smoothing at rest
-            rot_band = 2.0 * cfg.noise_band * sd
-            rot_release = release[3] + 2.0 * cfg.noise_release * sd * a0 * math.sqrt(a_s / (2.0 - a_s)) * inv_dt
+            rot_band = cfg.noise_band * jitter
+            rot_release = release[3] + cfg.noise_release * jitter * a0 * math.sqrt(a_s / (2.0 - a_s)) * inv_dt
             full, release = (*full[:3], rot_band), (*release[:3], rot_release)
             regrow = (*regrow[:3], rot_band / cfg.regrow_s)
         self._deadband(speed, dt, full, release, regrow)
@@ -328,6 +329,7 @@ class TargetFilter:
         out[9:13] = (q0 / n, q1 / n, q2 / n, q3 / n)
 
 
+@lru_cache(maxsize=16)  # a function of the config alone: solved once, not per filter (a clip, a stream)
 def _jitter_bias(rise_over_fall: float) -> float:
     """Where the jitter estimate settles on white noise, as a fraction of the true variance: an
     average that rises ``rise_over_fall`` times slower than it falls settles at the ``c`` with
