@@ -582,9 +582,11 @@ def test_proportions_measured_on_the_model(name):
         s, e, h = (T[link][:3, 3] for link in (model.shoulder_link, model.elbow_link, model.ee_link))
         d_up.append(np.linalg.norm(e - s))
         d_fore.append(np.linalg.norm(h - e))
-        d_reach.append(np.linalg.norm(h - s))
+        d_reach.append(h - 0.0)  # from the shoulder point (home), below
     home = ref_poses(ref, model.root_link, dict(zip(model.joint_names, model.home_q_np().tolist())))
     np.testing.assert_allclose(arm.p_root_shoulder.numpy(), home[model.shoulder_link][:3, 3], rtol=0, atol=1e-12)
+    # the reach from the shoulder point, where the reach check measures a target from
+    d_reach = [float(np.linalg.norm(h - home[model.shoulder_link][:3, 3])) for h in d_reach]
     # A hard upper bound: the sum of the rigid offsets between consecutive path links (no prismatic joints here).
     path = list(model.path_links)
     step = [np.linalg.norm(home[b][:3, 3] - home[a][:3, 3]) for a, b in zip(path, path[1:])]
@@ -595,16 +597,52 @@ def test_proportions_measured_on_the_model(name):
     bounds = {
         "upper": along(model.shoulder_link, model.elbow_link),
         "fore": along(model.elbow_link, model.ee_link),
-        "reach": along(model.shoulder_link, model.ee_link),
+        # the shoulder link stays within along(root, shoulder) of the root, so within twice that of its home
+        "reach": along(model.shoulder_link, model.ee_link) + 2 * along(path[0], model.shoulder_link),
     }
+    # the reach refined on the reference FK: the best local maximum from the five best samples
+    from scipy.optimize import minimize
+
+    s0 = home[model.shoulder_link][:3, 3]
+    limits = list(zip(model.lower_np, model.upper_np))
+
+    def neg_reach(x):
+        T = ref_poses(ref, model.root_link, dict(zip(model.joint_names, x.tolist())))
+        return -float(np.linalg.norm(T[model.ee_link][:3, 3] - s0))
+
+    reach_ref = max(-minimize(neg_reach, q[k].numpy(), method="L-BFGS-B", bounds=limits).fun for k in np.argsort(d_reach)[-5:])
     for key, value, d in (("upper", arm.upper_arm_m, d_up), ("fore", arm.forearm_m, d_fore), ("reach", arm.reach_m, d_reach)):
         # The arm stretched out: at least the home and (nearly) the densely sampled largest distance,
         # at most the length of the path between the two links.
         assert value >= d[0] - 1e-12, key
         assert value >= 0.99 * max(d), key
-        assert value <= min(bounds[key] + 1e-9, max(d) * 1.02 + 1e-9), key
-    assert arm.reach_m <= arm.upper_arm_m + arm.forearm_m + 1e-12  # triangle inequality
+        assert value <= min(bounds[key] + 1e-9, (max(d) * 1.02 if key != "reach" else reach_ref * 1.002) + 1e-9), key
+    assert arm.reach_m >= 0.998 * reach_ref, (arm.reach_m, reach_ref)  # the maximum, not a lesser local one
+    # triangle inequality, with how far the shoulder link moves from the shoulder point
+    moved = max(float(np.linalg.norm(ref_poses(ref, model.root_link, dict(zip(model.joint_names, row.tolist())))[model.shoulder_link][:3, 3] - s0))
+                for row in q.numpy()[:200])  # fmt: skip
+    assert arm.reach_m <= arm.upper_arm_m + arm.forearm_m + 2 * moved + 1e-9
     assert arm.upper_arm_m > 0.05 and arm.forearm_m > 0.05
+
+
+@pytest.mark.parametrize("name", BUILTIN_NAMES)
+def test_every_pose_the_arm_reaches_is_within_reach(name):
+    """The reach check measures a target's hand from the shoulder point: every pose of the robot
+    itself passes it, also where the shoulder link moves with the base joint (SO-101: its
+    stretched arm, panned, is 0.45 m from the shoulder point, beyond the 0.411 m stretched arm),
+    and the live Retargeter solves it."""
+    from ocra_torch.loss.objective import fk_targets
+    from ocra_torch.retargeter import Retargeter, RetargeterConfig
+    from ocra_torch.targets.normalize import within_reach
+
+    model, cfg = load_robot(name, dtype=torch.float64)
+    arm = model.proportions()
+    q = model.random_q(2000, seeded(name, 7))
+    targets = fk_targets(model, q)
+    assert bool(within_reach(targets, arm).all())
+    far = int((targets.p_hand_m - arm.p_root_shoulder).norm(dim=-1).argmax())
+    r = Retargeter(model, cfg.loss, RetargeterConfig(filter=None)).solve(targets[far], 0.0)
+    assert r.ok, r.reason
 
 
 # ------------------------------------------------------------------ registry and loading

@@ -138,7 +138,7 @@ class ArmProportions:
     p_root_shoulder: torch.Tensor  # (3,)
     upper_arm_m: float
     forearm_m: float
-    reach_m: float  # largest shoulder -> EE distance found over the joint range
+    reach_m: float  # largest shoulder point -> EE distance found over the joint range
     workspace: WorkspaceMap = field(default_factory=WorkspaceMap)
 
     @property
@@ -440,7 +440,7 @@ class RobotModel:
 
         Shoulder point: the shoulder landmark at home (the arm's base joints do not move it
         on usual arms). Upper arm, forearm, reach: the largest shoulder->elbow, elbow->EE
-        and shoulder->EE distances over the joint range, i.e. the arm stretched out; each is
+        and shoulder point->EE distances over the joint range, i.e. the arm stretched out; each is
         found from the best of home plus ``n_samples`` random in-limit configurations and
         refined by a bounded local maximisation (L-BFGS-B), so it is not a sampling
         underestimate. ``workspace``: the model's default workspace map (``RobotModel(workspace=)``,
@@ -463,26 +463,29 @@ class RobotModel:
         q = torch.cat([m.home_q()[None], m.random_q(n_samples, g)])
         links = [m.shoulder_link, m.elbow_link, m.ee_link]
         p = m.link_positions(q, links)
-        pairs = {"upper": (0, 1), "fore": (1, 2), "reach": (0, 2)}
+        p0 = p[0, 0].detach().clone()  # the shoulder point (home): targets are placed against it
+        # the reach from the shoulder point, not from the shoulder link where that moves with
+        # the base joint (SO-101): the distance the reach check measures
+        pairs = {"upper": (0, 1), "fore": (1, 2), "reach": (None, 2)}
         bounds = [
             (lo if math.isfinite(lo) else None, hi if math.isfinite(hi) else None)
             for lo, hi in zip(m.lower_np, m.upper_np)
         ]
         best = {}
         for name, (i, j) in pairs.items():
-            d = (p[:, j] - p[:, i]).norm(dim=-1)
+            d = (p[:, j] - (p0 if i is None else p[:, i])).norm(dim=-1)
             k = int(d.argmax())
 
             def neg_dist(x: np.ndarray, i=i, j=j) -> tuple[float, np.ndarray]:
                 qq = torch.tensor(x, requires_grad=True)
                 pp = m.link_positions(qq, links)
-                dist = (pp[j] - pp[i]).norm()
+                dist = (pp[j] - (p0 if i is None else pp[i])).norm()
                 (grad,) = torch.autograd.grad(dist, qq)
                 return -float(dist.detach()), -grad.numpy()
 
             res = minimize(neg_dist, q[k].numpy(), jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": 100})
             best[name] = max(float(d[k]), -float(res.fun))
-        return ArmProportions(p[0, 0].detach().clone(), best["upper"], best["fore"], best["reach"])
+        return ArmProportions(p0, best["upper"], best["fore"], best["reach"])
 
 
 def _joint_motion(joint_type: str, axis: np.ndarray, value: float) -> np.ndarray:
