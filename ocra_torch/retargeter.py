@@ -39,6 +39,7 @@ from .solvers.lbfgs_warm import WARM_LBFGS, WarmLbfgs
 from .solvers.slsqp import SlsqpConfig, SlsqpSolver
 
 WARM_SOLVERS = ("lbfgs", "slsqp")
+_HAND = PACKED_SLICES["p_hand_m"]
 WARM_STARTS = ("predict", "previous")
 SAME_RAD = 1e-9  # a command this close to the solution (every joint) is the solution: not limited
 KEEP_REL, KEEP_ABS = 1e-6, 1e-12  # a warm solution replaces the previous one where better by more than this
@@ -143,11 +144,13 @@ class Retargeter:
         self._warm_lbfgs = WarmLbfgs(model, loss, cfg.warm_lbfgs) if self.warm_solver == "lbfgs" else None
         self._fused = self._warm_lbfgs is not None and self._warm_lbfgs.backend == "native"
         self._arm = self._model64.proportions()
-        self._p_shoulder0 = self._arm.p_root_shoulder.to("cpu", torch.float64).numpy()
+        self._p_shoulder0_list = self._arm.p_root_shoulder.to("cpu", torch.float64).tolist()
         self._reach_limit_m = reach_limit_m(self._arm, cfg.reach_margin)
         self._native = native.objective_for(self._model64, loss).single() if native.available() else None
         self._lo, self._hi = self._model64.lower_np, self._model64.upper_np
         self._periodic = periodic_mask(self._model64)
+        self._zeros = np.zeros(model.dof)
+        self._zeros.flags.writeable = False
         self._q_initial = None if q_initial_rad is None else self._clip(np.asarray(q_initial_rad, dtype=np.float64))
         self._hyp, self._filter = self._stream_parts()
         self._limiter = self._new_limiter()
@@ -252,7 +255,7 @@ class Retargeter:
     def solve(self, target: HumanFrames, t_s: float | None = None) -> RetargetResult:
         """Retarget one frame (batch shape ``()``, robot root frame, already normalised)."""
         t0 = time.perf_counter()
-        if target.batch_shape != torch.Size([]):
+        if target.p_hand_m.dim() != 1:  # batch shape (): cheaper than comparing torch.Size objects
             raise ValueError(f"Retargeter.solve takes one frame; got batch shape {tuple(target.batch_shape)}")
         self._undo = None  # withdraw() undoes this frame's command only
         tgt = target.packed()  # (13,) float64: the checks and the native kernel read this
@@ -266,8 +269,7 @@ class Retargeter:
                 self._filter.reset()
             tgt = self._filter(tgt, t_s)
             target = None  # the tensor frame of the filtered target, built below only where a path reads it
-        d = tgt[PACKED_SLICES["p_hand_m"]] - self._p_shoulder0
-        dist = math.sqrt(float(d @ d))
+        dist = math.dist(tgt[_HAND].tolist(), self._p_shoulder0_list)
         if not dist <= self._reach_limit_m:
             return self._fail(f"unreachable: hand {dist:.3f} m from the robot shoulder, reach {self._arm.reach_m:.3f} m", t0)
         mode = "multistart" if (self._warm is None or stale) else "warm"
@@ -290,7 +292,7 @@ class Retargeter:
                         return self._fail(f"solver: SLSQP did not converge ({r.message})", t0, mode)
                     q, f_q = r.q_rad, r.loss
                 elif self._fused:  # the native warm step: solve, clip and terms at the solution in one call
-                    w = self._warm_lbfgs.step(tgt, self._warm_start(t_s))
+                    w = self._warm_lbfgs.step(tgt, self._warm_start(t_s), self._warm)
                     if not w.accepted:
                         return self._fail("solver: warm L-BFGS gave a non-finite loss", t0, mode)
                     q, f_q = w.q_rad, w.loss
@@ -301,9 +303,10 @@ class Retargeter:
                     q, f_q = w.q_rad, w.loss
                 # the previous solution stays unless the new one is better at this target (a still
                 # target gives a still solution: no drift along a flat valley of a redundant arm)
-                q_terms = w.terms if self._fused and self._slsqp is None else None
-                f_new = q_terms[0] if q_terms is not None else f_q
-                prev_terms = self._terms(self._warm, target, tgt)
+                fused = self._fused and self._slsqp is None
+                q_terms = w.terms if fused else None
+                f_new = q_terms[0] if fused else f_q
+                prev_terms = w.prev_terms if fused else self._terms(self._warm, target, tgt)
                 if not prev_terms[0] > f_new + KEEP_REL * abs(prev_terms[0]) + KEEP_ABS:
                     q, f_q, q_terms = self._warm, prev_terms[0], prev_terms
                 if self._hyp is not None:
@@ -342,7 +345,7 @@ class Retargeter:
         ``stale``: the stream was lost for ``dt``: the command brakes over the gap (as far as
         the stop goes) and this frame's command is where that leaves it."""
         lim = self._limiter
-        self._undo = (self._last_cmd, self._cmd_t, self._moving, (lim.q, lim.v, lim.a) if lim is not None and self._moving else None)
+        self._undo = (self._last_cmd, self._cmd_t, self._moving, lim.state if lim is not None and self._moving else None)
         if lim is None:
             return q, False
         if stale and self._moving:
@@ -354,8 +357,8 @@ class Retargeter:
                 self._limiter.reset(q)
                 return q, False
             self._limiter.reset(self._last_cmd)
-        cmd = self._limiter.step(q, dt, v_target=np.zeros(len(q)) if jump else None)
-        if all(abs(d) <= SAME_RAD for d in (cmd - q).tolist()):  # NaN: False, as np.all would
+        cmd = self._limiter.step(q, dt, v_target=self._zeros if jump else None)
+        if np.abs(cmd - q).max() <= SAME_RAD:  # NaN propagates and compares False: limited
             return q, False
         return cmd, True
 

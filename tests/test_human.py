@@ -349,3 +349,23 @@ def test_frame_problem_accepts_a_valid_frame_and_names_each_problem():
     assert frame_problem(bad) == "a zero hand quaternion"
     bad = x.copy(); bad[3:6] = bad[0:3]  # noqa: E702
     assert frame_problem(bad) == "a zero-length upper arm (shoulder-elbow < 1e-06 m)"
+
+
+def test_packed_is_the_fields_side_by_side_in_float64_whatever_their_dtype():
+    """packed(): shoulder, elbow, hand, quaternion concatenated along the last axis, as float64
+    numpy on the CPU, from float64, float32, mixed and autograd-tracked fields alike; a fresh
+    array (writing to it leaves the frames unchanged)."""
+    rng = np.random.default_rng(3)
+    parts = [rng.normal(size=(4, 3)), rng.normal(size=(4, 3)), rng.normal(size=(4, 3)), rng.normal(size=(4, 4))]
+    want = np.concatenate(parts, axis=-1)
+    for dtypes in ([torch.float64] * 4, [torch.float32] * 4, [torch.float32, torch.float64, torch.float32, torch.float64]):
+        tensors = [torch.tensor(p, dtype=d) for p, d in zip(parts, dtypes)]
+        tensors[2].requires_grad_(True)
+        frames = HumanFrames(*tensors)
+        x = frames.packed()
+        assert x.dtype == np.float64 and x.shape == (4, 13)
+        tol = 0 if dtypes[0] == torch.float64 and dtypes[2] == torch.float64 else 1e-6
+        np.testing.assert_allclose(x, want, rtol=0, atol=tol)
+        x[:] = 0.0
+        assert float(frames.p_hand_m.detach().abs().sum()) > 0
+        np.testing.assert_allclose(frames[1].packed(), want[1], rtol=0, atol=tol)

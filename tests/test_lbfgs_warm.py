@@ -124,17 +124,22 @@ def test_step_is_the_solve_then_the_solutions_terms(robot):
     model, cfg = robot
     q_true, tg = _stream(model, 12)
     solver = WarmLbfgs(model, cfg.loss)
+    def torch_terms(q, target):
+        with torch.no_grad():
+            t = ocra_loss(model, torch.as_tensor(q), target, cfg.loss)
+            ee = float((model.fk(torch.as_tensor(q)).p_root_chain[-1] - target.p_hand_m).norm())
+        return float(t.total), float(t.eps_s), float(t.eps_o), float(t.eps_ee), ee
+
     for k in range(2, 12):
         q0 = q_true[k - 1]
-        s = solver.step(tg[k].packed(), q0)
+        q_prev = q_true[k - 2] + 0.01
+        s = solver.step(tg[k].packed(), q0, q_prev)
         ref = solver.solve(tg[k], q0)
         np.testing.assert_array_equal(s.q_rad, ref.q_rad)
         assert s.accepted and s.loss == ref.loss
-        with torch.no_grad():
-            t = ocra_loss(model, torch.as_tensor(s.q_rad), tg[k], cfg.loss)
-            ee = float((model.fk(torch.as_tensor(s.q_rad)).p_root_chain[-1] - tg[k].p_hand_m).norm())
-        np.testing.assert_allclose(s.terms, (float(t.total), float(t.eps_s), float(t.eps_o), float(t.eps_ee), ee),
-                                   rtol=1e-10, atol=1e-13)  # fmt: skip
+        np.testing.assert_allclose(s.terms, torch_terms(s.q_rad, tg[k]), rtol=1e-10, atol=1e-13)
+        np.testing.assert_allclose(s.prev_terms, torch_terms(q_prev, tg[k]), rtol=1e-10, atol=1e-13)
+        assert solver.step(tg[k].packed(), q0).prev_terms is None
 
 
 @needs_native

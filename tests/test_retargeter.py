@@ -234,7 +234,7 @@ def test_solver_exception_is_reported_not_raised(rx200, stream, monkeypatch, war
     monkeypatch.undo()
     if warm_solver == "lbfgs":  # a non-finite loss is not a command
         q_nan = np.full(model.dof, np.nan)
-        nan = (WarmStepResult(q_nan, float("nan"), False, 1, (float("nan"),) * 5) if rt._fused
+        nan = (WarmStepResult(q_nan, float("nan"), False, 1, (float("nan"),) * 5, (float("nan"),) * 5) if rt._fused
                else WarmResult(q_nan, float("nan"), False, 1, "torch"))  # fmt: skip
         monkeypatch.setattr(rt._warm_lbfgs, method, lambda *a, **k: nan)
         r = rt.solve(targets[1], 1 / 30)

@@ -331,6 +331,9 @@ class JerkLimiter:
         self._v = np.zeros(n)
         self._a = np.zeros(n)
         self._last_target: np.ndarray | None = None
+        self._shape = (n,)
+        self._zeros = np.zeros(n)
+        self._zeros.flags.writeable = False
 
     @classmethod
     def for_model(cls, model, cfg: JerkLimitConfig = JerkLimitConfig()) -> "JerkLimiter":
@@ -353,6 +356,13 @@ class JerkLimiter:
     def a(self) -> np.ndarray:
         """The commanded acceleration ``(dof,)`` (a copy)."""
         return self._a.copy()
+
+    @property
+    def state(self) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
+        """``(q, v, a)``: the state's own arrays, not copies. The limiter never changes them in
+        place (each step replaces them), so they stay a snapshot of this moment (for
+        :meth:`reset` later); do not modify them."""
+        return self._q, self._v, self._a
 
     @property
     def at_rest(self) -> bool:
@@ -388,7 +398,9 @@ class JerkLimiter:
         self._require_state("step")
         if not (math.isfinite(dt_s) and dt_s >= 0):
             raise ValueError(f"dt_s must be a finite number >= 0, got {dt_s}")
-        target = _as_vector(q_target_rad, self.dof, "q_target_rad")
+        target = q_target_rad
+        if not (type(target) is np.ndarray and target.shape == self._shape and target.dtype == np.float64):
+            target = _as_vector(q_target_rad, self.dof, "q_target_rad")
         if not all(map(math.isfinite, target.tolist())):
             raise ValueError("JerkLimiter.step: the target must be finite (got NaN or inf)")
         target = np.minimum(np.maximum(target, self.lower), self.upper)
@@ -401,7 +413,7 @@ class JerkLimiter:
             # a joint whose target moves back toward it (the target reversed past it) arrives at rest
             v_t = np.where(v_t * (target - self._q) > 0, v_t, 0.0)
         else:
-            v_t = np.zeros(self.dof)
+            v_t = self._zeros
         if dt_s > 0 or self._last_target is None:
             self._last_target = target
         if dt_s == 0.0:

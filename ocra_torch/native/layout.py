@@ -28,8 +28,8 @@ ROBOT_FLOAT_HEADER = ("alpha", "beta", "gamma", "k", "p")  # RDP_*
 LBFGS_INTS = ("max_iter", "history", "check_every", "n_restarts")  # LIP_*
 LBFGS_FLOATS = ("c1", "backtrack", "ftol_rel", "ftol_abs", "gtol", "initial_step", "restart_progress")  # LDP_*
 # the live warm step's outputs (WARM_*): the loss at the solver's solution, then the loss and terms at
-# that solution clipped into the limits
-WARM_FIELDS = ("f_solution", "loss", *TERM_FIELDS)
+# that solution clipped into the limits, then the loss and terms at the previous solution (NaN: none)
+WARM_FIELDS = ("f_solution", "loss", *TERM_FIELDS, "prev_loss", *(f"prev_{name}" for name in TERM_FIELDS))
 # the branch choice's weights (VIT_*): offline.sequence.SequenceConfig's of the same names
 VITERBI_WEIGHTS = ("w_speed", "w_violation", "w_time")
 

@@ -37,7 +37,7 @@ _SIGNATURES = {
     "ocra_eval": (None, [_vp, _c_int, _dptr, _dptr, _c_int, _dptr, _dptr, _dptr]),
     "ocra_eval_mt": (_c_int, [_vp, _c_int, _dptr, _dptr, _c_int, _dptr, _dptr, _dptr, _c_int]),
     "ocra_lbfgs": (None, [_vp, _c_int, _c_int, _dptr, _dptr, _dptr, _iptr, _dptr, _c_int, _iptr, _dptr, _iptr]),
-    "ocra_warm_step": (None, [_vp, _dptr, _dptr, ctypes.c_double, _dptr, _iptr, _dptr, _dptr, _dptr, _iptr]),
+    "ocra_warm_step": (None, [_vp, _dptr, _dptr, ctypes.c_double, _dptr, _dptr, _iptr, _dptr, _dptr, _dptr, _iptr]),
     "ocra_sweep": (_c_int, [_vp, _c_int, _c_int, _c_int, _dptr, _dptr, _dptr, _iptr, _dptr]),
     "ocra_track": (_c_int, [_vp, _c_int, _c_int, _c_int, _c_int, _iptr, _dptr, _dptr, _dptr, _dptr, _c_int, _iptr, _c_int,
                             ctypes.c_double, _iptr, _iptr, _dptr, _iptr, _dptr]),

@@ -239,7 +239,7 @@ class SingleEval:
         """``q`` (dof,) -> ``(L, eps_s, eps_o, eps_ee, EE-to-hand distance in m)``."""
         self._q[:] = q
         self._lib.ocra_eval(self._robot, 1, self._pq, self._pt, 0, self._pf, self._pg, self._pterms)
-        return (float(self._f[0]), *(float(v) for v in self._terms))
+        return (self._f.item(), *self._terms.tolist())
 
     def loss_and_grad(self, q) -> tuple[float, np.ndarray]:
         """``q`` (dof,) -> ``(L, dL/dq (dof,))``."""
@@ -251,7 +251,7 @@ class SingleEval:
 class WarmStep:
     """The live frame's warm step in one kernel call (``ocra_warm_step``), buffers preallocated:
     L-BFGS in the sine variables from one start against one target, no restarts; the solution
-    clipped into the limits; its loss terms."""
+    clipped into the limits; its loss terms, and those of the previous frame's solution."""
 
     def __init__(self, obj: NativeObjective, cfg, lower: np.ndarray, upper: np.ndarray) -> None:
         self._lib = obj._lib
@@ -260,19 +260,22 @@ class WarmStep:
         self._ip, self._dp = lbfgs_params(cfg)
         self._lim = np.ascontiguousarray(np.concatenate([lower, upper]), dtype=np.float64)
         self._t = np.zeros(TARGET_SIZE)
-        self._q0, self._q = np.zeros(n), np.zeros(n)
+        self._q0, self._q, self._q_prev = np.zeros(n), np.zeros(n), np.zeros(n)
         self._out = np.zeros(len(WARM_FIELDS))
         self._info = np.zeros(1, dtype=np.int32)
-        self._p = {k: dptr(getattr(self, k)) for k in ("_t", "_lim", "_q0", "_q", "_out", "_dp")}
+        self._p = {k: dptr(getattr(self, k)) for k in ("_t", "_lim", "_q0", "_q", "_q_prev", "_out", "_dp")}
         self._pip, self._pinfo = iptr(self._ip), iptr(self._info)
 
-    def run(self, tgt, q0, margin: float, max_iter: int):
-        """``tgt`` (TARGET_SIZE,), start ``q0`` (dof,). Returns ``(q, out (WARM_FIELDS), iterations)``;
-        ``q`` is a fresh array."""
+    def run(self, tgt, q0, margin: float, max_iter: int, q_prev=None):
+        """``tgt`` (TARGET_SIZE,), start ``q0`` (dof,); ``q_prev`` (dof,): a configuration whose
+        terms come back too (None: NaN there). Returns ``(q, out (WARM_FIELDS), iterations)``;
+        ``q`` is a fresh array, ``out`` the step's own buffer."""
         p = self._p
         self._t[:] = tgt
         self._q0[:] = q0
         self._ip[_MAX_ITER] = max_iter
-        self._lib.ocra_warm_step(self._robot, p["_t"], p["_lim"], margin, p["_q0"], self._pip, p["_dp"], p["_q"], p["_out"],
-                                 self._pinfo)  # fmt: skip
+        if q_prev is not None:
+            self._q_prev[:] = q_prev
+        self._lib.ocra_warm_step(self._robot, p["_t"], p["_lim"], margin, p["_q0"], None if q_prev is None else p["_q_prev"],
+                                 self._pip, p["_dp"], p["_q"], p["_out"], self._pinfo)  # fmt: skip
         return self._q.copy(), self._out, int(self._info[0])

@@ -45,6 +45,7 @@ class WarmStepResult:
     accepted: bool  # finite loss and solution
     iterations: int
     terms: tuple[float, float, float, float, float]  # (L, eps_s, eps_o, eps_ee, EE-to-hand m) at q_rad
+    prev_terms: tuple[float, float, float, float, float] | None  # the same at the step's q_prev (None: none given)
 
 
 class WarmLbfgs:
@@ -81,12 +82,14 @@ class WarmLbfgs:
         f = float(out[0])
         return WarmResult(q, f, math.isfinite(f) and bool(np.isfinite(q).all()), it, "native")
 
-    def step(self, packed: np.ndarray, q0_rad) -> WarmStepResult:
+    def step(self, packed: np.ndarray, q0_rad, q_prev_rad=None) -> WarmStepResult:
         """The live frame in one kernel call (native backend only): the warm solve of the frame
         ``packed`` (``HumanFrames.packed()``, one frame) from ``q0_rad``, and the loss terms of
-        the solution."""
+        the solution and of ``q_prev_rad`` (the previous frame's solution; None: not evaluated)."""
         if self.backend != "native":
             raise RuntimeError("WarmLbfgs.step needs the native kernel; use solve() (the torch backend)")
-        q, out, it = self._kernel.run(packed, q0_rad, START_MARGIN, self.cfg.max_iter)
-        f, *terms = out.tolist()  # WARM_FIELDS: the loss at the solver's solution, then the clipped solution's terms
-        return WarmStepResult(q, f, math.isfinite(f) and math.isfinite(float(q.sum())), it, tuple(terms))
+        q, out, it = self._kernel.run(packed, q0_rad, START_MARGIN, self.cfg.max_iter, q_prev_rad)
+        # WARM_FIELDS: the loss at the solver's solution, the clipped solution's terms, q_prev's terms
+        f, *terms = out.tolist()
+        prev = None if q_prev_rad is None else tuple(terms[5:])
+        return WarmStepResult(q, f, math.isfinite(f) and math.isfinite(float(q.sum())), it, tuple(terms[:5]), prev)

@@ -227,9 +227,13 @@ class HumanFrames:
     def packed(self) -> np.ndarray:
         """The frames as float64 numpy ``(*batch, 13)`` on the CPU (``PACKED_SLICES``)."""
         fields = (self.p_shoulder_m, self.p_elbow_m, self.p_hand_m, self.quat_hand_xyzw)
-        if all(a.dtype == torch.float64 and a.device.type == "cpu" and not a.requires_grad for a in fields):
-            return np.concatenate([a.numpy() for a in fields], axis=-1)
-        return torch.cat([a.detach().to("cpu", torch.float64) for a in fields], dim=-1).numpy()
+        try:  # one concatenation (this runs on every live frame; checking each field first cost more)
+            x = torch.cat(fields, dim=-1)
+        except RuntimeError:  # the fields on different devices
+            return torch.cat([a.detach().to("cpu", torch.float64) for a in fields], dim=-1).numpy()
+        if x.dtype != torch.float64 or x.requires_grad or x.device.type != "cpu":
+            x = x.detach().to("cpu", torch.float64)
+        return x.numpy()
 
     def problems(self, plausible: ArmPlausibility = DEFAULT_PLAUSIBILITY) -> list[tuple[str, torch.Tensor]]:
         """(description, per-frame bool mask of frames with that problem), for each kind of problem

@@ -315,11 +315,12 @@ OCRA_API int ocra_sweep(const Robot* R, int a, int b, int step, const double* tg
 /* The live frame's warm step (ocra_torch.solvers.lbfgs_warm.WarmLbfgs.step), one call: L-BFGS
    from q0 alone, no restarts (a start on a limit moved margin of the half range inside it, as
    Reparam.z does), its solution q(z) clipped into [lo, hi], and the loss terms there (the
-   command generator, command.jerk, moves the command toward it). lim: lo (dof), hi (dof); ip,
-   dp: LIP_*, LDP_* (LIP_N_RESTARTS ignored). Out: q (dof), out (WARM_SIZE: WARM_*), info[0] the
-   iterations. */
+   command generator, command.jerk, moves the command toward it); and the loss terms at q_prev
+   (the previous frame's solution, which the caller keeps unless q is better; NULL: none). lim:
+   lo (dof), hi (dof); ip, dp: LIP_*, LDP_* (LIP_N_RESTARTS ignored). Out: q (dof), out
+   (WARM_SIZE: WARM_*), info[0] the iterations. */
 OCRA_API void ocra_warm_step(const Robot* R, const double* tgt, const double* lim, double margin, const double* q0,
-                             const int* ip, const double* dp, double* q, double* out, int* info) {
+                             const double* q_prev, const int* ip, const double* dp, double* q, double* out, int* info) {
     LbfgsParams P = lbfgs_params(ip, dp);
     const int n = R->dof;
     const double *lo = lim, *hi = lim + n, one = 1.0 - margin;
@@ -341,6 +342,11 @@ OCRA_API void ocra_warm_step(const Robot* R, const double* tgt, const double* li
         q[j] = v < lo[j] ? lo[j] : (v > hi[j] ? hi[j] : v);  /* NaN stays NaN: the caller rejects it */
     }
     eval_lanes1(R, q, tgt, 0, &out[WARM_LOSS], g, out + WARM_TERMS);
+    if (q_prev) {
+        eval_lanes1(R, q_prev, tgt, 0, &out[WARM_PREV_LOSS], g, out + WARM_PREV_TERMS);
+    } else {
+        for (j = WARM_PREV_LOSS; j < WARM_SIZE; j++) out[j] = NAN;
+    }
 }
 
 

@@ -71,7 +71,9 @@
 #define WARM_F 0          /* loss at the solver's solution */
 #define WARM_LOSS 1       /* loss at that solution clipped into the limits (the one returned) */
 #define WARM_TERMS 2      /* its terms, TERMS_SIZE doubles (TERM_*) */
-#define WARM_SIZE (WARM_TERMS + TERMS_SIZE)
+#define WARM_PREV_LOSS (WARM_TERMS + TERMS_SIZE) /* loss at q_prev (NaN where none was given) */
+#define WARM_PREV_TERMS (WARM_PREV_LOSS + 1)     /* its terms, TERMS_SIZE doubles */
+#define WARM_SIZE (WARM_PREV_TERMS + TERMS_SIZE)
 
 /* ---- the branch choice's weights (ocra_viterbi): w[VIT_SIZE] */
 #define VIT_W_SPEED 0     /* per mean squared (speed / limit) */
