@@ -18,7 +18,7 @@ differences (``command.metrics``), the jerk RMS, the lag of the command behind t
 generator's time per step (``command.track_path`` of the same solutions); and the same for the per-step velocity clip of the same solutions
 (each command at most URDF velocity x dt from the one before: the rule the Retargeter applied
 before the jerk-limited generator). ``--target-velocity`` and ``--synchronization`` set the
-generator's ``JerkLimitConfig`` (default: its defaults), for the latency too.
+generator's ``JerkLimitConfig`` (default: the ``Retargeter``'s), for the latency too.
 """
 
 from __future__ import annotations
@@ -84,14 +84,14 @@ def motion_rows(name: str, motion_dir: str, command=None) -> list[dict]:
     from dataclasses import replace
 
     from ocra_torch.bench.motion import read_clips
-    from ocra_torch.command import JerkLimitConfig, JerkLimiter, lag_s, motion_report, track_path
+    from ocra_torch.command import JerkLimiter, lag_s, motion_report, track_path
     from ocra_torch.offline.retarget import RetargetConfig, prepare_targets
     from ocra_torch.retargeter import Retargeter, RetargeterConfig
     from ocra_torch.robots import load_robot
 
     model, cfg = load_robot(name, dtype=torch.float64)
     cont = ~model.bounded.numpy()
-    rcfg = RetargeterConfig(command=command or JerkLimitConfig())
+    rcfg = RetargeterConfig(command=command or RetargeterConfig().command)
     streams = [(clip, t_s, prepare_targets(model, frames, replace(RetargetConfig(), filter=None), t_s)[0])  # the Retargeter filters
                for clip, t_s, frames in read_clips(motion_dir)] + [("slow sine", *slow_sine(model))]  # fmt: skip
     rows = []
@@ -125,12 +125,15 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--hypotheses", action="store_true", help="with the multi-hypothesis search")
     p.add_argument("--no-command", action="store_true", help="without the jerk-limited command generator (command=None)")
     p.add_argument("--motion", metavar="DIR", help="the commanded motion on every BVH clip of DIR, not the time")
-    p.add_argument("--target-velocity", choices=("zero", "estimate"), help="JerkLimitConfig.target_velocity (default: its default)")
-    p.add_argument("--synchronization", choices=("joint", "time"), help="JerkLimitConfig.synchronization (default: its default)")
+    p.add_argument("--target-velocity", choices=("zero", "estimate"), help="JerkLimitConfig.target_velocity (default: the Retargeter's)")
+    p.add_argument("--synchronization", choices=("joint", "time"), help="JerkLimitConfig.synchronization (default: the Retargeter's)")
     args = p.parse_args(argv)
-    from ocra_torch.command import JerkLimitConfig
+    from dataclasses import replace
 
-    jc = JerkLimitConfig(**{k: v for k, v in (("target_velocity", args.target_velocity), ("synchronization", args.synchronization)) if v})
+    from ocra_torch.retargeter import RetargeterConfig
+
+    jc = replace(RetargeterConfig().command,
+                 **{k: v for k, v in (("target_velocity", args.target_velocity), ("synchronization", args.synchronization)) if v})
     torch.set_num_threads(1)
     for name in args.robots.split(","):
         if args.motion:

@@ -33,6 +33,7 @@
     acceleration_scale: 1.0  # command acceleration limit as a multiple of the robot YAML's (motion_limits)
     jerk_scale: 1.0  # command jerk limit as a multiple of the robot YAML's (motion_limits)
     target_velocity: zero  # zero (arrive at each solution at rest: closest on fast motion) | estimate (closest on slow motion); docs/solvers.md
+    synchronization: time  # time (joints arrive together: straight for the solution, a still arm gives a still gripper) | joint (each joint as fast as it can)
     brake_sample_s: 0.02  # watchdog: the stop trajectory sent is sampled this often (s)
     reach_margin: 1.05  # targets farther than margin x robot reach are not solved
     max_segment_m: 1.5  # an arm segment longer than this (m) is corrupt data: no command (raise for a robot with longer segments)

@@ -177,9 +177,11 @@ def retargeter_config(s: ControlSettings) -> RetargeterConfig:
     if s.jerk_limited:
         try:
             command = JerkLimitConfig(velocity_scale=s.velocity_scale, acceleration_scale=s.acceleration_scale,
-                                      jerk_scale=s.jerk_scale, target_velocity=s.target_velocity)  # fmt: skip
+                                      jerk_scale=s.jerk_scale, target_velocity=s.target_velocity,
+                                      synchronization=s.synchronization)  # fmt: skip
         except ValueError as exc:
-            raise ValueError(f"parameters velocity_scale / acceleration_scale / jerk_scale / target_velocity: {exc}") from None
+            raise ValueError(f"parameters velocity_scale / acceleration_scale / jerk_scale / target_velocity / synchronization: "
+                             f"{exc}") from None
     if not (math.isfinite(s.brake_sample_s) and s.brake_sample_s > 0):
         raise ValueError(f"parameter brake_sample_s must be a finite number > 0 s, got {s.brake_sample_s}")
     hyp = replace(HypothesisConfig(), num_hypotheses=s.hypotheses) if s.hypotheses > 0 else None

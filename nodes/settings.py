@@ -58,6 +58,9 @@ class ControlSettings(RobotSettings, SkeletonSettings):
     target_velocity: str = param(
         "zero", "zero (the command heads for each solution to arrive at rest: closest on fast motion) | estimate "
         "(arrives moving with the solution stream: closest on slow motion); docs/solvers.md")
+    synchronization: str = param(
+        "time", "time (the joints of each plan arrive together: the command heads straight for the solution, a still "
+        "arm gives a still gripper) | joint (each joint as fast as its own limits allow); docs/solvers.md")
     brake_sample_s: float = param(0.02, "watchdog: the stop trajectory sent is sampled this often (s)")
     reach_margin: float = param(1.05, "targets farther than margin x robot reach are not solved")
     max_segment_m: float = param(

@@ -43,6 +43,7 @@ _HAND = PACKED_SLICES["p_hand_m"]
 WARM_STARTS = ("predict", "previous")
 SAME_RAD = 1e-9  # a command this close to the solution (every joint) is the solution: not limited
 KEEP_REL, KEEP_ABS = 1e-6, 1e-12  # a warm solution replaces the previous one where better by more than this
+LIVE_COMMAND = JerkLimitConfig(synchronization="time")  # the live command generator's default
 
 
 @dataclass(frozen=True)
@@ -61,8 +62,10 @@ class RetargeterConfig:
     stale_after_s: float = 0.5  # a gap between good frames longer than this counts as a lost stream
     # the command generator: each command moves toward the solution within the joints' velocity,
     # acceleration and jerk limits (command/jerk.py: URDF velocity, robot YAML motion_limits,
-    # times its scales). None: the command is the solution itself (exact, no motion limits)
-    command: JerkLimitConfig | None = JerkLimitConfig()
+    # times its scales), the joints of each plan arriving together (LIVE_COMMAND: a still arm's
+    # jittering solutions give a still gripper). None: the command is the solution itself (exact,
+    # no motion limits)
+    command: JerkLimitConfig | None = LIVE_COMMAND
     default_dt_s: float = 1.0 / 30.0  # the command generator's step when frames carry no time
     # A hand beyond margin * the robot's reach is not sent to the solver. 5 % slack: arms whose
     # offsets keep them from straightening fully (UR5) still take a straight human arm.

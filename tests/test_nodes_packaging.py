@@ -203,16 +203,20 @@ def test_loss_and_retargeter_config_from_parameters():
     from ocra_torch.loss.terms import LossConfig
     from ocra_torch.nodes.control import loss_config, retargeter_config
     from ocra_torch.nodes.settings import SimSettings
+    from ocra_torch.retargeter import RetargeterConfig
 
     base = LossConfig(alpha=0.67, beta=0.33, gamma=1.34)
     assert loss_config(base, SimSettings()) == dataclasses.replace(base, kind="exact")
     assert loss_config(base, SimSettings(beta=0.5, loss_kind="reference")).beta == 0.5
     rc = retargeter_config(SimSettings())
-    assert rc.command == JerkLimitConfig() and math.isinf(rc.stale_after_s)  # the library's command generator
+    assert rc.command == RetargeterConfig().command and math.isinf(rc.stale_after_s)  # the library's live command generator
+    assert rc.command.synchronization == "time"
     assert retargeter_config(SimSettings(jerk_limited=False)).command is None
-    scaled = retargeter_config(SimSettings(velocity_scale=0.5, acceleration_scale=0.25, jerk_scale=2.0, target_velocity="estimate"))
-    assert scaled.command == JerkLimitConfig(velocity_scale=0.5, acceleration_scale=0.25, jerk_scale=2.0, target_velocity="estimate")
-    for bad in (dict(jerk_scale=0.0), dict(target_velocity="fast"), dict(brake_sample_s=0.0)):
+    scaled = retargeter_config(SimSettings(velocity_scale=0.5, acceleration_scale=0.25, jerk_scale=2.0, target_velocity="estimate",
+                                           synchronization="joint"))  # fmt: skip
+    assert scaled.command == JerkLimitConfig(velocity_scale=0.5, acceleration_scale=0.25, jerk_scale=2.0, target_velocity="estimate",
+                                             synchronization="joint")  # fmt: skip
+    for bad in (dict(jerk_scale=0.0), dict(target_velocity="fast"), dict(synchronization="phase"), dict(brake_sample_s=0.0)):
         with pytest.raises(ValueError, match="parameter"):
             retargeter_config(SimSettings(**bad))
     assert rc.hypotheses is None  # the branch search is off by default, as in the library

@@ -383,7 +383,7 @@ def test_a_still_hand_whose_orientation_jitters_gives_a_still_robot(robot):
     """A camera's hand frame jitters by several degrees: 1 cm on the keypoints and 0.17 rad
     (10 deg) per axis on the hand orientation, 10 s at 30 Hz. From 1 s on the gripper travels at
     most 2 cm (the filter's band over the estimated jitter, and the warm solve keeping its
-    solution where a new one is no better); with the fixed orientation band alone, a metre."""
+    solution where a new one is no better); with the fixed orientation band alone, half a metre."""
     model, cfg = load_robot(robot)
     T = 300
     targets = _still_targets(model, T, 0.01, 0.17)
@@ -395,7 +395,7 @@ def test_a_still_hand_whose_orientation_jitters_gives_a_still_robot(robot):
         p_ee = model.fk(torch.as_tensor(q)).p_root_chain[:, -1].numpy()
         travel[name] = float(np.linalg.norm(np.diff(p_ee[30:], axis=0), axis=1).sum())
     assert travel["default"] <= 0.02, travel
-    assert travel["fixed band"] > 0.5, travel
+    assert travel["fixed band"] > 0.25, travel
 
 
 def test_a_still_target_gives_a_still_solution_on_a_redundant_arm(monkeypatch):

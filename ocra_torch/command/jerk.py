@@ -7,8 +7,12 @@ acceleration and jerk within its limits (``RobotModel.velocity_np``, ``accelerat
 ``step(q_target, dt_s)`` plans from the current state (``Ruckig.calculate``, no fixed control
 cycle) and samples the plan ``dt_s`` later (``Trajectory.at_time``). Each plan starts where the
 state is, so the command is twice continuously differentiable with its jerk within the limit,
-however the targets jump. By default each joint is planned on its own
-(``synchronization="joint"``), as fast as its own limits allow.
+however the targets jump. ``synchronization="joint"`` (the default here, and offline on a
+known path with its velocities) plans each joint on its own, as fast as its own limits allow;
+``"time"`` (the live ``Retargeter``'s default) makes the joints of a plan arrive together
+(Ruckig's time synchronisation): the command heads straight for the target in joint space, so
+the tool does not wander off the path between two poses, and a still operator whose targets
+jitter gets a still robot (docs/solvers.md).
 
 Target velocity (``JerkLimitConfig.target_velocity``; measured in docs/solvers.md):
 
@@ -77,9 +81,12 @@ class JerkLimitConfig:
     # tracks the shared clips closer; 'estimate' tracks slow motion 5x closer (docs/solvers.md)
     target_velocity: Literal["zero", "estimate"] = "zero"
     # 'joint': each joint planned on its own, as fast as its own limits allow (one Ruckig
-    # calculation per joint; closer on the shared clips); 'time': the joints of a plan arrive
-    # together (Ruckig's time synchronisation: the command heads straight for the target in
-    # joint space, the faster joints held back)
+    # calculation per joint; closer on slow motion; offline's tracking of a known path with its
+    # velocities); 'time': the joints of a plan arrive together (Ruckig's time synchronisation:
+    # the command heads straight for the target in joint space, the faster joints held back; the
+    # live Retargeter's default: a still arm's jittering solutions moved the panda's gripper 2.4x
+    # less than with 'joint', and the command was closer on the shared clips on three of the four
+    # built-ins, docs/solvers.md)
     synchronization: Literal["time", "joint"] = "joint"
 
     def __post_init__(self) -> None:
