@@ -110,30 +110,6 @@ def test_a_still_hand_whose_orientation_jitters_by_ten_degrees_holds_still(seed)
     assert np.allclose(np.linalg.norm(y[:, 9:], axis=1), 1.0, atol=1e-12)
 
 
-def test_a_young_jitter_estimate_does_not_close_the_band(monkeypatch):
-    """In the first frames the jitter estimate holds a few samples and the jitter's speed reads as
-    motion: the release rule closed the orientation band and the output followed the jitter.
-    While the estimate is young (``_YOUNG_ESTIMATE_N`` samples) the band over it does not narrow:
-    over 5 seeds the first second's output travels about a third less, on no seed more, and
-    the settled output is as still."""
-    import ocra_torch.targets.filter as filt
-
-    def first_second_travel():
-        out = []
-        for seed in range(5):
-            t, x = noisy_still(seed, noise_rad=0.17)
-            y = run(x, t)
-            out.append((angle_rad(y[1:31, 9:], y[:30, 9:]).sum(), angle_rad(y[31:, 9:], y[30:-1, 9:]).sum()))
-        return np.array(out)
-
-    young = first_second_travel()
-    monkeypatch.setattr(filt, "_YOUNG_ESTIMATE_N", 0)
-    without = first_second_travel()
-    assert np.all(young[:, 0] <= without[:, 0] + 1e-12)
-    assert young[:, 0].sum() < 0.75 * without[:, 0].sum(), (young, without)
-    assert np.all(young[:, 1] < math.radians(3.0))
-
-
 @pytest.mark.parametrize("sigma_rad", [0.02, 0.1, 0.2])
 def test_the_orientation_jitter_estimate_measures_white_noise(sigma_rad):
     """Rotation-vector noise of sigma per axis has an RMS angle of sqrt(3) sigma; after 4 s the

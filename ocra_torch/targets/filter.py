@@ -49,9 +49,6 @@ from .human import PACKED_SIZE, PACKED_SLICES
 # the layout this module's unrolled arithmetic assumes: three 3-D keypoints, then x y z w
 _KEYPOINTS = (PACKED_SLICES["p_shoulder_m"].start, PACKED_SLICES["p_elbow_m"].start, PACKED_SLICES["p_hand_m"].start)
 assert _KEYPOINTS == (0, 3, 6) and PACKED_SLICES["quat_hand_xyzw"] == slice(9, 13) and PACKED_SIZE == 13
-# while the jitter estimate holds fewer samples than this (a third of a second at 30 Hz), it is
-# too young to tell jitter from motion: the noisy band does not narrow on the release rule
-_YOUNG_ESTIMATE_N = 10
 _TWO_PI = 2.0 * math.pi
 
 
@@ -255,8 +252,6 @@ class TargetFilter:
             rot_release = release[3] + cfg.noise_release * jitter * a0 * math.sqrt(a_s / (2.0 - a_s)) * inv_dt
             full, release = (*full[:3], rot_band), (*release[:3], rot_release)
             regrow = (*regrow[:3], rot_band / cfg.regrow_s)
-            if self._noise_n < _YOUNG_ESTIMATE_N and speed[3] > rot_release:
-                speed[3] = rot_release
         self._deadband(speed, dt, full, release, regrow)
         return np.array(self._out)
 
