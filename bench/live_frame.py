@@ -86,12 +86,12 @@ def motion_rows(name: str, motion_dir: str, command=None) -> list[dict]:
     from ocra_torch.bench.motion import read_clips
     from ocra_torch.command import JerkLimiter, lag_s, motion_report, track_path
     from ocra_torch.offline.retarget import RetargetConfig, prepare_targets
-    from ocra_torch.retargeter import Retargeter, RetargeterConfig
+    from ocra_torch.retargeter import LIVE_COMMAND, Retargeter, RetargeterConfig
     from ocra_torch.robots import load_robot
 
     model, cfg = load_robot(name, dtype=torch.float64)
     cont = ~model.bounded.numpy()
-    rcfg = RetargeterConfig(command=command or RetargeterConfig().command)
+    rcfg = RetargeterConfig(command=command or LIVE_COMMAND)
     streams = [(clip, t_s, prepare_targets(model, frames, replace(RetargetConfig(), filter=None), t_s)[0])  # the Retargeter filters
                for clip, t_s, frames in read_clips(motion_dir)] + [("slow sine", *slow_sine(model))]  # fmt: skip
     rows = []
@@ -130,9 +130,9 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     from dataclasses import replace
 
-    from ocra_torch.retargeter import RetargeterConfig
+    from ocra_torch.retargeter import LIVE_COMMAND
 
-    jc = replace(RetargeterConfig().command,
+    jc = replace(LIVE_COMMAND,
                  **{k: v for k, v in (("target_velocity", args.target_velocity), ("synchronization", args.synchronization)) if v})
     torch.set_num_threads(1)
     for name in args.robots.split(","):

@@ -39,11 +39,11 @@ from .solvers.lbfgs_warm import WARM_LBFGS, WarmLbfgs
 from .solvers.slsqp import SlsqpConfig, SlsqpSolver
 
 WARM_SOLVERS = ("lbfgs", "slsqp")
-_HAND = PACKED_SLICES["p_hand_m"]
 WARM_STARTS = ("predict", "previous")
 SAME_RAD = 1e-9  # a command this close to the solution (every joint) is the solution: not limited
 KEEP_REL, KEEP_ABS = 1e-6, 1e-12  # a warm solution replaces the previous one where better by more than this
 LIVE_COMMAND = JerkLimitConfig(synchronization="time")  # the live command generator's default
+_HAND = PACKED_SLICES["p_hand_m"]
 
 
 @dataclass(frozen=True)

@@ -576,17 +576,19 @@ def test_proportions_measured_on_the_model(name):
     model, _, ref = builtin_model_and_ref(name)
     arm = model.proportions(n_samples=512)
     q = torch.cat([model.home_q()[None], model.random_q(1000, seeded(name, 5))])
-    d_up, d_fore, d_reach = [], [], []
+    home = ref_poses(ref, model.root_link, dict(zip(model.joint_names, model.home_q_np().tolist())))
+    s0 = home[model.shoulder_link][:3, 3]  # the shoulder point
+    np.testing.assert_allclose(arm.p_root_shoulder.numpy(), s0, rtol=0, atol=1e-12)
+    # the reach from the shoulder point, where the reach check measures a target from; how far
+    # the shoulder link moves from it
+    d_up, d_fore, d_reach, d_moved = [], [], [], []
     for row in q.numpy():
         T = ref_poses(ref, model.root_link, dict(zip(model.joint_names, row.tolist())))
         s, e, h = (T[link][:3, 3] for link in (model.shoulder_link, model.elbow_link, model.ee_link))
         d_up.append(np.linalg.norm(e - s))
         d_fore.append(np.linalg.norm(h - e))
-        d_reach.append(h - 0.0)  # from the shoulder point (home), below
-    home = ref_poses(ref, model.root_link, dict(zip(model.joint_names, model.home_q_np().tolist())))
-    np.testing.assert_allclose(arm.p_root_shoulder.numpy(), home[model.shoulder_link][:3, 3], rtol=0, atol=1e-12)
-    # the reach from the shoulder point, where the reach check measures a target from
-    d_reach = [float(np.linalg.norm(h - home[model.shoulder_link][:3, 3])) for h in d_reach]
+        d_reach.append(float(np.linalg.norm(h - s0)))
+        d_moved.append(float(np.linalg.norm(s - s0)))
     # A hard upper bound: the sum of the rigid offsets between consecutive path links (no prismatic joints here).
     path = list(model.path_links)
     step = [np.linalg.norm(home[b][:3, 3] - home[a][:3, 3]) for a, b in zip(path, path[1:])]
@@ -603,7 +605,6 @@ def test_proportions_measured_on_the_model(name):
     # the reach refined on the reference FK: the best local maximum from the five best samples
     from scipy.optimize import minimize
 
-    s0 = home[model.shoulder_link][:3, 3]
     limits = list(zip(model.lower_np, model.upper_np))
 
     def neg_reach(x):
@@ -619,9 +620,7 @@ def test_proportions_measured_on_the_model(name):
         assert value <= min(bounds[key] + 1e-9, (max(d) * 1.02 if key != "reach" else reach_ref * 1.002) + 1e-9), key
     assert arm.reach_m >= 0.998 * reach_ref, (arm.reach_m, reach_ref)  # the maximum, not a lesser local one
     # triangle inequality, with how far the shoulder link moves from the shoulder point
-    moved = max(float(np.linalg.norm(ref_poses(ref, model.root_link, dict(zip(model.joint_names, row.tolist())))[model.shoulder_link][:3, 3] - s0))
-                for row in q.numpy()[:200])  # fmt: skip
-    assert arm.reach_m <= arm.upper_arm_m + arm.forearm_m + 2 * moved + 1e-9
+    assert arm.reach_m <= arm.upper_arm_m + arm.forearm_m + 2 * max(d_moved[:200]) + 1e-9
     assert arm.upper_arm_m > 0.05 and arm.forearm_m > 0.05
 
 
