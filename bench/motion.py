@@ -63,7 +63,8 @@ first row) or carry the same noise of their own (the "noisy hand frame" row: knu
 apart, about 18 degrees RMS of orientation jitter); both are target rows; normalised like a clip
 and streamed through the live ``Retargeter``; reported: the gripper's (EE's) path length over
 the commands, cm, over the whole time and from the first second on (after the filter's
-estimate of the orientation jitter has settled).
+estimates of the jitter have settled), the worst of ``still_seeds`` (10) noise draws, with their
+mean: one draw is one sample (the first frame, where the output starts, is a noisy one).
 """
 
 from __future__ import annotations
@@ -121,6 +122,7 @@ class MotionBenchConfig:
     still_s: float = 10.0
     still_hz: float = 30.0
     still_noise_m: float = 0.01
+    still_seeds: int = 10  # noise draws of the still arm (seeds seed, seed + 1, ...): its rows report the worst
     backend: str = "auto"  # multi-start backend of the per-frame best
     seed: int = 0
 
@@ -131,8 +133,8 @@ class MotionBenchConfig:
             raise ValueError(f"max_frames (--motion-frames) must be >= 4 (jerk needs 4 frames), got {self.max_frames}")
         if self.best_of < 1:
             raise ValueError(f"best_of (--motion-best-of) must be >= 1, got {self.best_of}")
-        if not (self.still_s > 0 and self.still_hz > 0 and self.still_noise_m >= 0):
-            raise ValueError("still_s and still_hz must be > 0 and still_noise_m >= 0")
+        if not (self.still_s > 0 and self.still_hz > 0 and self.still_noise_m >= 0 and self.still_seeds >= 1):
+            raise ValueError("still_s and still_hz must be > 0, still_noise_m >= 0 and still_seeds >= 1")
 
 
 # ------------------------------------------------------------------------------ pure metrics
@@ -492,22 +494,31 @@ def still_arm_frames(seconds: float = 10.0, hz: float = 30.0, noise_m: float = 0
 def still_arm_row(model: RobotModel, loss: LossConfig, cfg: MotionBenchConfig, noisy_hand: bool = False) -> dict:
     """The live ``Retargeter`` on :func:`still_arm_frames`, normalised like a clip: the gripper's
     (EE's) path length and the joint travel over the commands."""
-    t_s, frames = still_arm_frames(cfg.still_s, cfg.still_hz, cfg.still_noise_m, cfg.seed, noisy_hand)
-    targets, _ = prepare_targets(model, frames, RetargetConfig(), t_s)
-    run = run_live(model, loss, t_s, live_inputs(model, frames, t_s, targets)[0])
-    q = run.q_cmd_rad
-    ok = np.isfinite(q).all(axis=1)
-    with torch.no_grad():
-        p_ee = model.link_positions(torch.as_tensor(q[ok]), [model.ee_link])[:, 0].numpy()
     continuous = ~model.bounded.cpu().numpy()
+    travel, settled, joints, viol, solve_s, extra = [], [], [], 0, 0.0, {}
+    for seed in range(cfg.seed, cfg.seed + cfg.still_seeds):  # one noise draw is one sample: the worst of several
+        t_s, frames = still_arm_frames(cfg.still_s, cfg.still_hz, cfg.still_noise_m, seed, noisy_hand)
+        targets, _ = prepare_targets(model, frames, RetargetConfig(), t_s)
+        run = run_live(model, loss, t_s, live_inputs(model, frames, t_s, targets)[0])
+        q = run.q_cmd_rad
+        ok = np.isfinite(q).all(axis=1)
+        with torch.no_grad():
+            p_ee = model.link_positions(torch.as_tensor(q[ok]), [model.ee_link])[:, 0].numpy()
+        travel.append(100.0 * path_length_m(p_ee))
+        # from the first second on: what is left once the filter's estimates of the jitter have settled
+        settled.append(100.0 * path_length_m(p_ee[int(round(cfg.still_hz)) :]))
+        joints.append(joint_travel(q, continuous))
+        viol += int(velocity_violations(q, t_s, model.velocity_np, continuous).sum())
+        solve_s += run.solve_s
+        for k, v in run.extra.items():
+            extra[k] = extra.get(k, 0) + v
     return {
         "robot": model.name, "clip": STILL_ARM + (NOISY_HAND if noisy_hand else ""), "method": LIVE,
-        "frames": len(t_s), "seconds": float(cfg.still_s), "noise_m": float(cfg.still_noise_m),
-        "gripper_travel_cm": 100.0 * path_length_m(p_ee), "joint_travel_rad": joint_travel(q, continuous),
-        # from the first second on: what is left once the filter's estimate of the jitter has settled
-        "settled_travel_cm": 100.0 * path_length_m(p_ee[int(round(cfg.still_hz)) :]),
-        "velocity_violations": int(velocity_violations(q, t_s, model.velocity_np, continuous).sum()),
-        "frames_per_s": len(t_s) / run.solve_s if run.solve_s > 0 else math.inf, **run.extra,
+        "frames": len(t_s), "seconds": float(cfg.still_s), "noise_m": float(cfg.still_noise_m), "seeds": cfg.still_seeds,
+        # the worst seed's (the target's measure), the mean beside it
+        "gripper_travel_cm": max(travel), "gripper_travel_cm_mean": float(np.mean(travel)),
+        "settled_travel_cm": max(settled), "joint_travel_rad": max(joints), "velocity_violations": viol,
+        "frames_per_s": cfg.still_seeds * len(t_s) / solve_s if solve_s > 0 else math.inf, **extra,
     }  # fmt: skip
 
 
@@ -662,11 +673,12 @@ def format_markdown(res: dict) -> str:
         lines.append("")
     still = [r for r in rows if r["clip"].startswith(STILL_ARM)]
     if still:
-        lines += ["#### Still arm (live)", "", "| robot | input | gripper travel cm | from 1 s on, cm | joint travel rad | velocity violations | "
-                  "switches | frames/s |", "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+        lines += ["#### Still arm (live)", "", "| robot | input | gripper travel cm, worst seed (mean) | from 1 s on, cm | joint travel rad | "
+                  "velocity violations | switches | frames/s |", "|---|---|---|---|---|---|---|---|"]  # fmt: skip
         for r in still:
-            lines.append(f"| {r['robot']} | {r['clip']}, {r['frames']} frames over {r['seconds']:g} s, noise {100 * r['noise_m']:g} cm | "
-                         f"{_f(r['gripper_travel_cm'], 2)} | {_f(r['settled_travel_cm'], 2)} | {_f(r['joint_travel_rad'], 2)} | "
+            lines.append(f"| {r['robot']} | {r['clip']}, {r['frames']} frames over {r['seconds']:g} s, noise {100 * r['noise_m']:g} cm, "
+                         f"{r.get('seeds', 1)} seeds | {_f(r['gripper_travel_cm'], 2)} ({_f(r.get('gripper_travel_cm_mean', math.nan), 2)}) | "
+                         f"{_f(r['settled_travel_cm'], 2)} | {_f(r['joint_travel_rad'], 2)} | "
                          f"{r['velocity_violations']} | "
                          f"{r.get('switches', '-')} | {_f(r['frames_per_s'], 0)} |")  # fmt: skip
         lines.append("")

@@ -83,6 +83,24 @@ def test_a_still_pose_with_1cm_noise_gives_a_still_output(seed):
     assert np.allclose(np.linalg.norm(y[:, 9:], axis=1), 1.0, atol=1e-12)
 
 
+@pytest.mark.parametrize("seed", range(12))
+def test_a_still_arm_holds_on_a_large_robot_whatever_its_first_frame(seed):
+    """1 cm of noise on a person's 0.53 m arm is 1.8 cm in the normalised frame of a 0.95 m arm
+    (panda, ur5). The first frame is one noisy sample, where the output starts and holds; the
+    One Euro filter's cutoff rises with its speed estimate, which the jitter alone lifts, so a
+    plain cutoff let the filtered value wander from it past the band (measured: the hand's
+    output moved 1.7-2.3 cm on 7 of these 12 seeds, the elbow's up to 7.6 cm). With the jitter's
+    share taken off the speed (``noise_speed``), the hand stays within 1 cm and the elbow 3 cm."""
+    L = 0.95
+    t, x = noisy_still(seed, noise_m=0.01 * L / 0.532)
+    x[:, :9] *= L / ARM_M  # the pose scaled to the larger arm
+    y = run(x, t, arm_m=L)
+    assert path_m(y[:, 6:9]) <= 0.01
+    assert path_m(y[:, 3:6]) <= 0.03
+    y_plain = run(x, t, FilterConfig(noise_speed=0.0), arm_m=L)
+    assert path_m(y_plain[:, 6:9]) + path_m(y_plain[:, 3:6]) >= path_m(y[:, 6:9]) + path_m(y[:, 3:6])
+
+
 @pytest.mark.parametrize("seed", range(3))
 def test_after_a_reach_the_band_reopens_and_the_arm_is_still_again(seed):
     """A 1 s reach of 17 cm into the pose, then 11 s still, all with 1 cm noise: during the reach
@@ -103,7 +121,7 @@ def test_a_still_hand_whose_orientation_jitters_by_ten_degrees_holds_still(seed)
     from 1 s on the output orientation travels under 3 deg in 9 s (without it, above 1 rad)."""
     t, x = noisy_still(seed, noise_rad=0.17)
     y = run(x, t)
-    y_fixed = run(x, t, FilterConfig(noise_band=0.0, noise_release=0.0))
+    y_fixed = run(x, t, FilterConfig(noise_band=0.0, noise_release=0.0, noise_speed=0.0))
     settled = slice(30, None)
     assert angle_rad(y_fixed[settled][1:, 9:], y_fixed[settled][:-1, 9:]).sum() > 1.0
     assert angle_rad(y[settled][1:, 9:], y[settled][:-1, 9:]).sum() < math.radians(3.0)
@@ -126,7 +144,8 @@ def test_the_orientation_jitter_estimate_measures_white_noise(sigma_rad):
 def test_a_smooth_rotation_is_not_taken_for_jitter():
     """A noise-free rotation at 2 rad/s: the jitter estimate stays below 1e-3 rad (third
     differences of a smooth motion), far inside the fixed band, so the band and release speed are
-    the fixed ones: the output is that of the filter without the jitter estimate, exactly."""
+    the fixed ones: the output is that of the filter without the jitter estimate, after its first
+    frames."""
     T = 90
     t = np.arange(T) / FPS
     x = np.tile(POSE, (T, 1))
@@ -135,14 +154,18 @@ def test_a_smooth_rotation_is_not_taken_for_jitter():
     f = TargetFilter(FilterConfig(), ARM_M)
     y = np.stack([f(x[k], float(t[k])) for k in range(T)])
     assert f.orientation_jitter_rad < 1e-3
-    y_fixed = run(x, t, FilterConfig(noise_band=0.0, noise_release=0.0))
-    assert np.array_equal(y, y_fixed)
+    y_fixed = run(x, t, FilterConfig(noise_band=0.0, noise_release=0.0, noise_speed=0.0))
+    # the same output but for the first frames (before the estimate the cutoff stays at rest, and
+    # this rotation starts at full speed) and the speed the tiny estimate takes off the cutoff's
+    assert np.array_equal(y[:, :9], y_fixed[:, :9])
+    assert angle_rad(y[:, 9:], y_fixed[:, 9:]).max() < 0.02  # 0.014 rad at frame 3, behind at first
+    assert angle_rad(y[30:, 9:], y_fixed[30:, 9:]).max() < 1e-6
 
 
 def test_a_plain_one_euro_filter_would_not_hold_the_arm_still():
     """The deadband is what makes the output still: without it the filtered jitter moves on."""
     t, x = noisy_still(0)
-    y = run(x, t, FilterConfig(deadband=0.0, deadband_rad=0.0))
+    y = run(x, t, FilterConfig(deadband=0.0, deadband_rad=0.0, noise_band=0.0, noise_release=0.0, noise_speed=0.0))
     assert path_m(y[:, 6:9]) > 0.5
 
 
@@ -501,14 +524,22 @@ def test_lag_on_the_shared_clips(shared_clips):
         # measured 0.036-0.049 L (hand) and 5.7 deg rms / 3.0 deg median (orientation) on these clips
         assert rms(h) < 0.06 * L and rms(e) < 0.06 * L and np.percentile(h, 95) < 1.2 * FilterConfig().deadband * L
         assert rms(o) < 8.0 and np.median(o) < 4.0
-    # clean mocap: the orientation's jitter estimate (at most 5 degrees, from fast motion) never
-    # widens the band, so the default filter is the fixed-band one exactly
-    fixed = FilterConfig(noise_band=0.0, noise_release=0.0)
+    # clean mocap: the jitter estimates (from fast motion; third differences) stay small, so the
+    # default filter is nearly the one without them: its keypoints within 1 % of the arm length
+    # and its orientation within 1 degree on 95 % of the frames (measured 0.53-0.89 % and 0.66 deg;
+    # the rest: the first frames of a clip that starts moving, before the estimate, and the punch)
+    fixed = FilterConfig(noise_band=0.0, noise_release=0.0, noise_speed=0.0)
+    model = load_robot("rx200")[0]
+    L = model.proportions().arm_m
+    d_key, d_rot = [], []
     for _, c in shared_clips:
-        model = load_robot("rx200")[0]
-        a, _ = prepare_targets(model, c.frames, RetargetConfig(), c.t_s)
+        a, v = prepare_targets(model, c.frames, RetargetConfig(), c.t_s)
         b, _ = prepare_targets(model, c.frames, RetargetConfig(filter=fixed), c.t_s)
-        assert np.array_equal(a.packed(), b.packed(), equal_nan=True)
+        a, b = a.packed()[v], b.packed()[v]
+        d_key.append(np.linalg.norm((a[:, :9] - b[:, :9]).reshape(-1, 3, 3), axis=2).max(axis=1))
+        d_rot.append(np.degrees(angle_rad(a[:, 9:], b[:, 9:])))
+    assert np.percentile(np.concatenate(d_key), 95) < 0.01 * L
+    assert np.percentile(np.concatenate(d_rot), 95) < 1.0
 
 
 @pytest.mark.parametrize("name", BUILT_INS)

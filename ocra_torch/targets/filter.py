@@ -28,6 +28,14 @@ inside it gives an output that does not move at all (a still arm gives a still r
 hand orientation has the same deadband in angle: the output quaternion holds until the angle
 to the filtered one exceeds the band, then is slerped to lie the band behind.
 
+Noise: the jitter of each keypoint and of the orientation is estimated from the third
+differences of the raw frames. Its share of the speed estimate is taken off in quadrature
+before the cutoff rises with it, its bands are at least twice it and their release speeds are
+raised over the speed it gives the filtered value (``FilterConfig.noise_*``): on a noisy still
+arm the filtered value stays near the arm's mean and the output holds still, where a plain One
+Euro filter passes the jitter (its speed estimate is the jitter's) and lets the filtered value
+wander past the band.
+
 Position settings are relative to the robot's arm length ``arm_m`` (upper arm + forearm, the
 targets' scale: a normalised target's jitter grows with the robot it was scaled to), so one
 configuration behaves alike on every robot. Arrays are the packed 13-float frames of
@@ -50,6 +58,7 @@ from .human import PACKED_SIZE, PACKED_SLICES
 _KEYPOINTS = (PACKED_SLICES["p_shoulder_m"].start, PACKED_SLICES["p_elbow_m"].start, PACKED_SLICES["p_hand_m"].start)
 assert _KEYPOINTS == (0, 3, 6) and PACKED_SLICES["quat_hand_xyzw"] == slice(9, 13) and PACKED_SIZE == 13
 _TWO_PI = 2.0 * math.pi
+_GROUPS = ((0, 3), (3, 6), (6, 9), (9, 13))  # shoulder, elbow, hand, quaternion: each its own cutoff, band, jitter
 
 
 @dataclass(frozen=True)
@@ -72,13 +81,23 @@ class FilterConfig:
     * ``regrow_s``: how long the closed band takes to reopen once the keypoint is slower.
     * ``beta_rot`` (Hz per rad/s), ``deadband_rad``, ``release_speed_radps`` (rad/s): the same
       for the hand orientation.
-    * ``noise_band``, ``noise_release``: the hand orientation's deadband is at least
-      ``noise_band`` times the jitter of the raw orientation (its estimated RMS angle, rad:
-      :attr:`TargetFilter.orientation_jitter_rad`), and its release speed is raised by ``noise_release`` times the speed that jitter
-      alone gives the filtered orientation: a still hand whose orientation jitters by several
-      degrees (a camera's hand landmarks) holds still. The jitter is estimated from third
-      differences, rising over ``noise_rise_s`` and falling over ``noise_fall_s``; on smooth
-      motion it stays far below the fixed band. 0: the fixed band and release speed alone.
+    * ``noise_band``, ``noise_release``: each keypoint's deadband and the hand orientation's is
+      at least ``noise_band`` times the estimated jitter of its raw values (RMS, m or rad:
+      :meth:`TargetFilter.jitter`), and its release speed is raised by ``noise_release`` times
+      the speed that jitter alone gives the filtered value at rest: a still hand whose
+      orientation jitters by several degrees (a camera's hand landmarks) holds still. The jitter
+      is estimated from third differences, rising over ``noise_rise_s`` and falling over
+      ``noise_fall_s``; on smooth motion it stays far below the fixed bands. 0: the fixed band
+      and release speed alone.
+    * ``noise_speed``: the One Euro filter's speed estimate is taken as the square root of its
+      square less ``noise_speed**2`` times the square of what that jitter alone gives it (white
+      noise adds in quadrature): the jitter of a still arm does not raise the cutoff, so the
+      filtered value stays near the arm's mean instead of wandering past the band (on a 0.95 m
+      robot, 1 cm of human keypoint noise is 1.8 cm). 0: the plain One Euro filter.
+    * ``noise_settle_frames``: until the jitter estimate exists (its first three frames) the
+      cutoffs stay at rest and no band narrows; for this many frames after, a band that the
+      jitter widens opens at once and does not narrow (the stream's first frames, before the
+      estimate is sure, are taken as jitter where they look like it).
     * ``default_dt_s``: the frame period assumed for frames without a time stamp.
     * ``reset_after_s``: a longer gap between frames restarts the filter (the first frame after
       it passes through unfiltered), as the retargeter treats such a gap as a lost stream.
@@ -100,6 +119,8 @@ class FilterConfig:
     noise_release: float = 2.0
     noise_rise_s: float = 2.0
     noise_fall_s: float = 0.2
+    noise_speed: float = 3.0
+    noise_settle_frames: int = 5
 
     def __post_init__(self) -> None:
         finite = math.isfinite
@@ -120,6 +141,8 @@ class FilterConfig:
             "noise_release": (">= 0 (0: off)", lambda v: 0 <= v and finite(v)),
             "noise_rise_s": ("> 0 s", lambda v: 0 < v and finite(v)),
             "noise_fall_s": ("> 0 s", lambda v: 0 < v and finite(v)),
+            "noise_speed": (">= 0 (0: off)", lambda v: 0 <= v and finite(v)),
+            "noise_settle_frames": ("an integer >= 0", lambda v: 0 <= v and v == int(v)),
         }
         for f in fields(self):
             v = getattr(self, f.name)
@@ -142,7 +165,7 @@ class TargetFilter:
     ``t_s=None``: the frame is taken to be ``cfg.default_dt_s`` after the last.
 
     Plain Python floats, not numpy: on 13 numbers per frame numpy's per-call overhead would
-    dominate (this runs on every live frame: 9 us per call on the shared 2-core CPU, 16 under load).
+    dominate (this runs on every live frame: 35 us per call on the shared 2-core CPU in a slow hour, against 26 without the jitter estimates of the keypoints).
     """
 
     def __init__(self, cfg: FilterConfig, arm_m: float) -> None:
@@ -160,7 +183,7 @@ class TargetFilter:
         self._release = (v, v, v, cfg.release_speed_radps)
         self._regrow = tuple(w / cfg.regrow_s for w in self._full)
         self._jitter_scale = 1.0 / _jitter_bias(cfg.noise_rise_s / cfg.noise_fall_s)
-        self._noisy = cfg.noise_band > 0.0 or cfg.noise_release > 0.0  # the jitter estimate runs
+        self._noisy = cfg.noise_band > 0.0 or cfg.noise_release > 0.0 or cfg.noise_speed > 0.0  # the jitter estimate runs
         self.reset()
 
     def reset(self) -> None:
@@ -171,8 +194,8 @@ class TargetFilter:
         self._out: list[float] = []  # output after the deadband (13)
         self._band = list(self._full)  # present width of each deadband
         self._t: float | None = None
-        self._q_raw: list[list[float]] = []  # the last three raw quaternions (the jitter estimate)
-        self._noise_var = 0.0  # the raw quaternion's jitter variance (sum over its components)
+        self._raw: list[list[float]] = []  # the last three raw frames (the jitter estimate)
+        self._noise_var = [0.0, 0.0, 0.0, 0.0]  # per group, the raw values' jitter variance (sum over its components)
         self._noise_n = 0  # samples in that estimate
 
     def __call__(self, packed: np.ndarray, t_s: float | None = None) -> np.ndarray:
@@ -201,7 +224,7 @@ class TargetFilter:
         if z[9] * xf[9] + z[10] * xf[10] + z[11] * xf[11] + z[12] * xf[12] < 0.0:
             z[9], z[10], z[11], z[12] = -z[9], -z[10], -z[11], -z[12]
         if self._noisy:
-            self._update_jitter(z[9:13], dt)
+            self._update_jitter(z, dt)
         r = _TWO_PI * dt * cfg.d_cutoff_hz
         a_d = r / (1.0 + r)
         k_dt, f_min, beta = _TWO_PI * dt, cfg.min_cutoff_hz, self._beta
@@ -209,13 +232,21 @@ class TargetFilter:
         r = _TWO_PI * dt * cfg.release_cutoff_hz
         a_s = r / (1.0 + r)
         vs, speed = self._vs, [0.0, 0.0, 0.0, 0.0]  # the filtered keypoints' smoothed speeds
+        noisy, settling = self._noisy, self._noise_n < cfg.noise_settle_frames
+        if noisy and self._noise_n == 0:  # no jitter estimate yet: the cutoffs stay at rest
+            beta = (0.0, 0.0, 0.0, 0.0)
+        # the speed that the jitter alone gives the speed estimate (the estimate's RMS on white
+        # noise of the estimated RMS; quaternion units for the orientation), taken off it
+        k_n = (cfg.noise_speed * inv_dt) ** 2 * a_d / (2.0 - a_d) * self._jitter_scale
+        sub = [k_n * v for v in self._noise_var] if noisy else (0.0, 0.0, 0.0, 0.0)
         for g, lo in enumerate(_KEYPOINTS):
             i1, i2 = lo + 1, lo + 2
             e0, e1, e2 = z[lo] - xf[lo], z[i1] - xf[i1], z[i2] - xf[i2]
             v0 = dxf[lo] = dxf[lo] + a_d * (e0 * inv_dt - dxf[lo])
             v1 = dxf[i1] = dxf[i1] + a_d * (e1 * inv_dt - dxf[i1])
             v2 = dxf[i2] = dxf[i2] + a_d * (e2 * inv_dt - dxf[i2])
-            r = k_dt * (f_min + beta[g] * math.sqrt(v0 * v0 + v1 * v1 + v2 * v2))
+            sp = v0 * v0 + v1 * v1 + v2 * v2 - sub[g]
+            r = k_dt * (f_min + beta[g] * (math.sqrt(sp) if sp > 0.0 else 0.0))
             a = r / (1.0 + r)
             xf[lo] += a * e0
             xf[i1] += a * e1
@@ -230,7 +261,8 @@ class TargetFilter:
         v1 = dxf[10] = dxf[10] + a_d * (e1 * inv_dt - dxf[10])
         v2 = dxf[11] = dxf[11] + a_d * (e2 * inv_dt - dxf[11])
         v3 = dxf[12] = dxf[12] + a_d * (e3 * inv_dt - dxf[12])
-        r = k_dt * (f_min + beta[3] * math.sqrt(v0 * v0 + v1 * v1 + v2 * v2 + v3 * v3))
+        sp = v0 * v0 + v1 * v1 + v2 * v2 + v3 * v3 - sub[3]
+        r = k_dt * (f_min + beta[3] * (math.sqrt(sp) if sp > 0.0 else 0.0))
         a = r / (1.0 + r)
         q0, q1, q2, q3 = xf[9] + a * e0, xf[10] + a * e1, xf[11] + a * e2, xf[12] + a * e3
         a *= a_s * inv_dt
@@ -242,18 +274,34 @@ class TargetFilter:
         n = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
         xf[9], xf[10], xf[11], xf[12] = q0 / n, q1 / n, q2 / n, q3 / n
         full, release, regrow = self._full, self._release, self._regrow
-        # where the jitter is wider than the orientation's fixed band: the band and the release
-        # speed over it (below that, the fixed ones: smooth motion is filtered as without this)
-        jitter = self.orientation_jitter_rad if self._noisy else 0.0
-        if cfg.noise_band * jitter > full[3]:
-            r0 = k_dt * f_min
-            a0 = r0 / (1.0 + r0)  # the smoothing at rest
-            rot_band = cfg.noise_band * jitter
-            rot_release = release[3] + cfg.noise_release * jitter * a0 * math.sqrt(a_s / (2.0 - a_s)) * inv_dt
-            full, release = (*full[:3], rot_band), (*release[:3], rot_release)
-            regrow = (*regrow[:3], rot_band / cfg.regrow_s)
+        if noisy:
+            full, release, regrow = self._noise_bands(k_dt * f_min, a_s, inv_dt, settling)
         self._deadband(speed, dt, full, release, regrow)
         return np.array(self._out)
+
+    def _noise_bands(self, r0: float, a_s: float, inv_dt: float, settling: bool) -> tuple[list, list, list]:
+        """Each group's band, release speed and regrowth rate over its estimated jitter ``j``: the
+        band at least ``noise_band * j``, the release speed raised by ``noise_release`` times the
+        speed that jitter alone gives the filtered value at rest (``r0``: ``2 pi dt`` times the
+        cutoff at rest). Before the first jitter sample no band narrows; while the estimate is
+        settling, a band that the jitter widens opens at once and does not narrow."""
+        cfg = self.cfg
+        full, release, regrow = list(self._full), list(self._release), list(self._regrow)
+        if self._noise_n == 0:
+            return full, [math.inf] * 4, regrow
+        k_rel = cfg.noise_release * r0 / (1.0 + r0) * math.sqrt(a_s / (2.0 - a_s)) * inv_dt
+        for g in range(4):
+            j = self.jitter(g)
+            if cfg.noise_band * j > full[g]:
+                full[g] = cfg.noise_band * j
+                regrow[g] = full[g] / cfg.regrow_s
+                if settling:
+                    release[g] = math.inf
+                    if self._band[g] < full[g]:
+                        self._band[g] = full[g]
+                    continue
+            release[g] += k_rel * j
+        return full, release, regrow
 
     def _start(self, z: list[float], t_s: float | None) -> np.ndarray:
         self._x = list(z)
@@ -262,37 +310,44 @@ class TargetFilter:
         self._out = list(z)
         self._band = list(self._full)
         self._t = t_s
-        self._q_raw, self._noise_var, self._noise_n = [z[9:13]], 0.0, 0
+        self._raw, self._noise_var, self._noise_n = [z], [0.0, 0.0, 0.0, 0.0], 0
         return np.array(z)
 
     @property
     def orientation_jitter_rad(self) -> float:
         """The estimated RMS angle of the raw hand orientation's jitter (rad; 0 before four frames;
         on white noise 10-15 % high with the default time constants)."""
-        return 2.0 * math.sqrt(self._noise_var * self._jitter_scale)
+        return self.jitter(3)
 
-    def _update_jitter(self, q: list[float], dt: float) -> None:
-        """The jitter variance from the third difference of the raw quaternions (in the filtered
-        one's hemisphere): white noise of variance s^2 a component gives 20 s^2 there, smooth
-        motion little. The mean of the samples at first, then rising over ``noise_rise_s`` and
-        falling over ``noise_fall_s``, so a burst of motion hardly lifts it."""
-        hist = self._q_raw
-        if len(hist) == 3:
-            (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3) = hist
-            e0 = q[0] - 3.0 * (c0 - b0) - a0
-            e1 = q[1] - 3.0 * (c1 - b1) - a1
-            e2 = q[2] - 3.0 * (c2 - b2) - a2
-            e3 = q[3] - 3.0 * (c3 - b3) - a3
-            d = (e0 * e0 + e1 * e1 + e2 * e2 + e3 * e3) / 20.0
-            var = self._noise_var
-            self._noise_n = n = self._noise_n + 1
-            rate = dt / (self.cfg.noise_rise_s if d > var else self.cfg.noise_fall_s)
-            if rate < 1.0 / n:
-                rate = 1.0 / n
-            self._noise_var = var + (rate if rate < 1.0 else 1.0) * (d - var)
-            hist[0], hist[1], hist[2] = hist[1], hist[2], q
-        else:
-            hist.append(q)
+    def jitter(self, group: int) -> float:
+        """The estimated RMS jitter of one group of the raw frame: 0, 1, 2 the shoulder, elbow and
+        hand (m, the 3-D RMS), 3 the hand orientation (rad, as :attr:`orientation_jitter_rad`)."""
+        return (2.0 if group == 3 else 1.0) * math.sqrt(self._noise_var[group] * self._jitter_scale)
+
+    def _update_jitter(self, z: list[float], dt: float) -> None:
+        """The jitter variance of each group from the third difference of the raw values (the
+        quaternion in the filtered one's hemisphere): white noise of variance s^2 a component
+        gives 20 s^2 there, smooth motion little. The mean of the samples at first, then rising
+        over ``noise_rise_s`` and falling over ``noise_fall_s``, so a burst of motion hardly lifts it."""
+        hist = self._raw
+        if len(hist) < 3:
+            hist.append(z)
+            return
+        a, b, c = hist
+        self._noise_n = n = self._noise_n + 1
+        up, down, first = dt / self.cfg.noise_rise_s, dt / self.cfg.noise_fall_s, 1.0 / n
+        var = self._noise_var
+        for g, (lo, hi) in enumerate(_GROUPS):
+            d = 0.0
+            for i in range(lo, hi):
+                e = z[i] - 3.0 * (c[i] - b[i]) - a[i]
+                d += e * e
+            d /= 20.0
+            rate = up if d > var[g] else down
+            if rate < first:
+                rate = first
+            var[g] += (rate if rate < 1.0 else 1.0) * (d - var[g])
+        hist[0], hist[1], hist[2] = b, c, z
 
     def _deadband(self, speed: list[float], dt: float, full, release, regrow) -> None:
         xf, out, width = self._x, self._out, self._band
