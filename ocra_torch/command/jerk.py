@@ -84,9 +84,9 @@ class JerkLimitConfig:
     # calculation per joint; closer on slow motion; offline's tracking of a known path with its
     # velocities); 'time': the joints of a plan arrive together (Ruckig's time synchronisation:
     # the command heads straight for the target in joint space, the faster joints held back; the
-    # live Retargeter's default: a still arm's jittering solutions moved the panda's gripper 2.4x
-    # less than with 'joint', and the command was closer on the shared clips on three of the four
-    # built-ins, docs/solvers.md)
+    # live Retargeter's default: a still arm's jittering solutions moved the gripper less than
+    # with 'joint' on every built-in (the rx200's 1.4x less in the worst of 10 noise draws), and
+    # the command was closer on the shared clips on three of the four built-ins, docs/solvers.md)
     synchronization: Literal["time", "joint"] = "joint"
 
     def __post_init__(self) -> None:
