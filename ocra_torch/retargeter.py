@@ -361,7 +361,7 @@ class Retargeter:
                 return q, False
             self._limiter.reset(self._last_cmd)
         cmd = self._limiter.step(q, dt, v_target=self._zeros if jump else None)
-        if np.abs(cmd - q).max() <= SAME_RAD:  # NaN propagates and compares False: limited
+        if all(abs(d) <= SAME_RAD for d in (cmd - q).tolist()):  # NaN compares False: limited
             return q, False
         return cmd, True
 

@@ -227,7 +227,9 @@ class HumanFrames:
     def packed(self) -> np.ndarray:
         """The frames as float64 numpy ``(*batch, 13)`` on the CPU (``PACKED_SLICES``)."""
         fields = (self.p_shoulder_m, self.p_elbow_m, self.p_hand_m, self.quat_hand_xyzw)
-        try:  # one concatenation (this runs on every live frame; checking each field first cost more)
+        if self.p_hand_m.dim() == 1:  # one live frame: 13 Python floats cost less than torch's cat and dispatch
+            return np.array(fields[0].tolist() + fields[1].tolist() + fields[2].tolist() + fields[3].tolist())
+        try:  # one concatenation (checking each field first cost more)
             x = torch.cat(fields, dim=-1)
         except RuntimeError:  # the fields on different devices
             return torch.cat([a.detach().to("cpu", torch.float64) for a in fields], dim=-1).numpy()
