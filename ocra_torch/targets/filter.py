@@ -202,11 +202,14 @@ class TargetFilter:
         x = np.asarray(packed, dtype=np.float64)
         if x.shape != (PACKED_SIZE,):
             raise ValueError(f"TargetFilter takes one packed frame of shape ({PACKED_SIZE},), got {x.shape}")
-        z = x.tolist()
+        return np.array(self._step(x.tolist(), t_s))
+
+    def _step(self, z: list[float], t_s: float | None) -> list[float]:
+        """One frame as 13 Python floats (``z`` is the filter's to keep); the output as a new list."""
         # NaN / inf anywhere makes the sum non-finite (so do values near 1e308, which the
         # caller's input checks reject as far positions anyway): such frames stay out of the state
         if not math.isfinite(sum(z)):
-            return x.copy()
+            return z
         cfg = self.cfg
         if self._x is None:
             return self._start(z, t_s)
@@ -215,7 +218,7 @@ class TargetFilter:
         else:
             dt = t_s - self._t
             if dt == 0.0:
-                return np.array(self._out)
+                return self._out[:]
             if dt < 0.0 or dt > cfg.reset_after_s:
                 return self._start(z, t_s)
         self._t = t_s
@@ -277,7 +280,7 @@ class TargetFilter:
         if noisy:
             full, release, regrow = self._noise_bands(k_dt * f_min, a_s, inv_dt, settling)
         self._deadband(speed, dt, full, release, regrow)
-        return np.array(self._out)
+        return self._out[:]
 
     def _noise_bands(self, r0: float, a_s: float, inv_dt: float, settling: bool) -> tuple[list, list, list]:
         """Each group's band, release speed and regrowth rate over its estimated jitter ``j``: the
@@ -303,7 +306,7 @@ class TargetFilter:
             release[g] += k_rel * j
         return full, release, regrow
 
-    def _start(self, z: list[float], t_s: float | None) -> np.ndarray:
+    def _start(self, z: list[float], t_s: float | None) -> list[float]:
         self._x = list(z)
         self._dx = [0.0] * PACKED_SIZE
         self._vs = [0.0] * PACKED_SIZE
@@ -311,7 +314,7 @@ class TargetFilter:
         self._band = list(self._full)
         self._t = t_s
         self._raw, self._noise_var, self._noise_n = [z], [0.0, 0.0, 0.0, 0.0], 0
-        return np.array(z)
+        return z[:]
 
     @property
     def orientation_jitter_rad(self) -> float:
@@ -422,7 +425,5 @@ def filter_frames(packed: np.ndarray, t_s: np.ndarray | None, cfg: FilterConfig,
         if t_s.shape != (len(x),):
             raise ValueError(f"filter_frames: t_s must have shape ({len(x)},) to match the frames, got {t_s.shape}")
     f = TargetFilter(cfg, arm_m)
-    out = np.empty_like(x)
-    for k in range(len(x)):
-        out[k] = f(x[k], None if t_s is None else float(t_s[k]))
-    return out
+    rows, times = x.tolist(), [None] * len(x) if t_s is None else t_s.tolist()
+    return np.array([f._step(z, t) for z, t in zip(rows, times)], dtype=np.float64).reshape(x.shape)
