@@ -83,6 +83,20 @@ def test_a_still_pose_with_1cm_noise_gives_a_still_output(seed):
     assert np.allclose(np.linalg.norm(y[:, 9:], axis=1), 1.0, atol=1e-12)
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_a_jittery_hand_holds_from_its_first_frame(seed):
+    """17 deg RMS of orientation jitter: the band over the jitter holds the orientation from the
+    stream's first frames on, not only once the estimate has settled, because before the
+    estimate no band narrows and while it is young the band opens to twice the jitter at once
+    (``noise_settle_frames``). Without that rule the first frames of seed 0 let 14 deg through."""
+    t, x = noisy_still(seed, noise_rad=0.17)
+    y = run(x, t)
+    assert angle_rad(y[1:, 9:], y[:-1, 9:]).sum() <= math.radians(1.0)
+    if seed == 0:
+        y_late = run(x, t, FilterConfig(noise_settle_frames=0))
+        assert angle_rad(y_late[1:30, 9:], y_late[:29, 9:]).sum() > math.radians(5.0)
+
+
 @pytest.mark.parametrize("seed", range(12))
 def test_a_still_arm_holds_on_a_large_robot_whatever_its_first_frame(seed):
     """1 cm of noise on a person's 0.53 m arm is 1.8 cm in the normalised frame of a 0.95 m arm

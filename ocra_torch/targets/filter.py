@@ -94,10 +94,11 @@ class FilterConfig:
       noise adds in quadrature): the jitter of a still arm does not raise the cutoff, so the
       filtered value stays near the arm's mean instead of wandering past the band (on a 0.95 m
       robot, 1 cm of human keypoint noise is 1.8 cm). 0: the plain One Euro filter.
-    * ``noise_settle_frames``: until the jitter estimate exists (its first three frames) the
-      cutoffs stay at rest and no band narrows; for this many frames after, a band that the
-      jitter widens opens at once and does not narrow (the stream's first frames, before the
-      estimate is sure, are taken as jitter where they look like it).
+    * ``noise_settle_frames``: for this many frames after the jitter estimate exists, a band
+      that the jitter widens opens at once and does not narrow (the stream's first frames,
+      before the estimate is sure, are taken as jitter where they look like it). Before the
+      estimate exists (a stream's first three frames) the cutoffs stay at rest and no band
+      narrows, whenever a ``noise_*`` rule is on.
     * ``default_dt_s``: the frame period assumed for frames without a time stamp.
     * ``reset_after_s``: a longer gap between frames restarts the filter (the first frame after
       it passes through unfiltered), as the retargeter treats such a gap as a lost stream.
