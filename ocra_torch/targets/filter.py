@@ -58,7 +58,8 @@ from .human import PACKED_SIZE, PACKED_SLICES
 _KEYPOINTS = (PACKED_SLICES["p_shoulder_m"].start, PACKED_SLICES["p_elbow_m"].start, PACKED_SLICES["p_hand_m"].start)
 assert _KEYPOINTS == (0, 3, 6) and PACKED_SLICES["quat_hand_xyzw"] == slice(9, 13) and PACKED_SIZE == 13
 _TWO_PI = 2.0 * math.pi
-_GROUPS = ((0, 3), (3, 6), (6, 9), (9, 13))  # shoulder, elbow, hand, quaternion: each its own cutoff, band, jitter
+# shoulder, elbow, hand, quaternion: each its own cutoff, band and jitter estimate
+_GROUPS = tuple((sl.start, sl.stop) for sl in PACKED_SLICES.values())
 
 
 @dataclass(frozen=True)
@@ -236,7 +237,7 @@ class TargetFilter:
         r = _TWO_PI * dt * cfg.release_cutoff_hz
         a_s = r / (1.0 + r)
         vs, speed = self._vs, [0.0, 0.0, 0.0, 0.0]  # the filtered keypoints' smoothed speeds
-        noisy, settling = self._noisy, self._noise_n < cfg.noise_settle_frames
+        noisy = self._noisy
         if noisy and self._noise_n == 0:  # no jitter estimate yet: the cutoffs stay at rest
             beta = (0.0, 0.0, 0.0, 0.0)
         # the speed that the jitter alone gives the speed estimate (the estimate's RMS on white
@@ -279,11 +280,11 @@ class TargetFilter:
         xf[9], xf[10], xf[11], xf[12] = q0 / n, q1 / n, q2 / n, q3 / n
         full, release, regrow = self._full, self._release, self._regrow
         if noisy:
-            full, release, regrow = self._noise_bands(k_dt * f_min, a_s, inv_dt, settling)
+            full, release, regrow = self._noise_bands(k_dt * f_min, a_s, inv_dt)
         self._deadband(speed, dt, full, release, regrow)
         return self._out[:]
 
-    def _noise_bands(self, r0: float, a_s: float, inv_dt: float, settling: bool) -> tuple[list, list, list]:
+    def _noise_bands(self, r0: float, a_s: float, inv_dt: float) -> tuple[list, list, list]:
         """Each group's band, release speed and regrowth rate over its estimated jitter ``j``: the
         band at least ``noise_band * j``, the release speed raised by ``noise_release`` times the
         speed that jitter alone gives the filtered value at rest (``r0``: ``2 pi dt`` times the
@@ -294,6 +295,7 @@ class TargetFilter:
         if self._noise_n == 0:
             return full, [math.inf] * 4, regrow
         k_rel = cfg.noise_release * r0 / (1.0 + r0) * math.sqrt(a_s / (2.0 - a_s)) * inv_dt
+        settling = self._noise_n < cfg.noise_settle_frames
         for g in range(4):
             j = self.jitter(g)
             if cfg.noise_band * j > full[g]:
