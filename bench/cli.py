@@ -33,6 +33,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         sections=sections,
         compare_reference=args.compare_reference,
         live_repeats=args.repeats,
+        live_pause_ms=args.live_pause_ms,
         offline_frames=args.offline_frames,
         offline_chunk=args.offline_chunk,
         quality_random=args.quality_random,

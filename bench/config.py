@@ -34,6 +34,7 @@ class BenchConfig:
     compare_reference: bool = False  # build the JAX/PyRoki reference (parity extra) and compare
     live_repeats: int = 3
     live_ms_iters: int = 60  # L-BFGS iterations of the live K=16 multi-start (at most)
+    live_pause_ms: float = 0.0  # idle before each timed live frame (a node's timer wait; 0: back to back)
     offline_frames: int = 10000
     offline_chunk: int = 2048
     offline_k: int = 8
@@ -46,6 +47,10 @@ class BenchConfig:
     quality_iters: int = 300
     quality_restart_every: int = 15
     fk_batch_sizes: tuple[int, ...] = (1, 64, 1024, 8192)
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.live_pause_ms < 10_000.0):
+            raise ValueError(f"live_pause_ms must be a number of ms in [0, 10000), got {self.live_pause_ms!r}")
 
 
 QUICK = ("stream", "batch", "fk_grad", "cold_slsqp")

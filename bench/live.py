@@ -3,7 +3,10 @@
 Each solver runs the whole stream ``repeats`` times, warm-starting every frame from its own
 previous solution (the first from ``q(0)``); the solvers take turns frame by frame, so load on
 the machine hits them alike. Latency is the wall time of the solve call (target in, joints
-out), pooled over frames and repeats.
+out), pooled over frames and repeats. ``pause_s`` > 0: each timed call comes after that long
+idle (``time.sleep``), as a live node's frame comes after the tens of milliseconds its timer
+waits; the caches are then cold, and every solver's frame is slower than back to back
+(docs/benchmarks.md, "Paced frames").
 
 - ``reference_slsqp``: the JAX/PyRoki reference (parity/): SciPy SLSQP, its loss, maxiter 10
   warm (50 on the first frame), ftol 1e-4.
@@ -68,7 +71,7 @@ class _Runner:
 
 
 def bench_live(model: RobotModel, loss: LossConfig, frames: int, repeats: int, ref=None, live_ms_iters: int = 60,
-               backend: str = "auto") -> dict:
+               backend: str = "auto", pause_s: float = 0.0) -> dict:
     """Per-frame latency and accuracy of each solver along the named stream of ``model``."""
     m64 = model.to(torch.float64, "cpu")
     q_true, tg = stream_targets(m64, frames)
@@ -130,10 +133,12 @@ def bench_live(model: RobotModel, loss: LossConfig, frames: int, repeats: int, r
             r.reset()
         for k in range(frames):
             for r in runners:
+                if pause_s > 0:
+                    time.sleep(pause_s)
                 dt, q, f, nfev = r.step(k)
                 times[r.name].append(dt)
                 last[r.name][k] = (q.copy(), f, nfev)
-    out = {"frames": frames, "repeats": repeats, "solvers": {}}
+    out = {"frames": frames, "repeats": repeats, "pause_ms": pause_s * 1e3, "solvers": {}}
     for r in runners:
         qs = torch.from_numpy(np.stack([x[0] for x in last[r.name]]))
         ee = ee_error_m(m64, qs, tg).numpy()

@@ -1,12 +1,14 @@
 """The live frame end to end, alone in its process: ``Retargeter.solve`` with its defaults along
 a robot's reachable stream, target in, command with its loss terms and EE error out
-(``python bench/live_frame.py [--robots rx200,panda] [--frames 600] [--hypotheses] [--no-command]``).
+(``python bench/live_frame.py [--robots rx200,panda] [--frames 600] [--hypotheses] [--no-command] [--pause-ms MS]``).
 
 The same loop as ``bench/live.py``'s ``retargeter_end_to_end`` row, without the other solvers
 timed in between; one torch thread, as a live node runs it. ``--hypotheses``: with the
 multi-hypothesis search (``RetargeterConfig(hypotheses=HypothesisConfig())``, off by default).
 ``--no-command``: without the jerk-limited command generator (``command=None``: the command is
-the solution), so that its cost shows against the default in the same run.
+the solution), so that its cost shows against the default in the same run. ``--pause-ms``:
+each frame after that long idle (a live node's timer waits about 33 ms between frames at 30 Hz;
+the caches are then cold); the back-to-back figure is printed beside it, from the same process.
 
 ``--motion DIR``: the commanded motion instead of the time, on every BVH clip of ``DIR`` (read
 and normalised as ``ocra bench --motion`` does; the Retargeter filters its input itself) and on
@@ -30,8 +32,9 @@ import numpy as np
 import torch
 
 
-def frame_latency(name: str, frames: int, fps: float = 30.0, hypotheses: bool = False, command=True) -> dict:
-    """Median, p99 and max (ms) of ``Retargeter.solve`` over the stream (the first frame excluded)."""
+def frame_latency(name: str, frames: int, fps: float = 30.0, hypotheses: bool = False, command=True, pause_s: float = 0.0) -> dict:
+    """Median, p99 and max (ms) of ``Retargeter.solve`` over the stream (the first frame
+    excluded); ``pause_s``: idle (``time.sleep``) before each frame."""
     from ocra_torch.bench.workloads import stream_targets
     from ocra_torch.retargeter import Retargeter, RetargeterConfig
     from ocra_torch.solvers.hypotheses import HypothesisConfig
@@ -47,6 +50,8 @@ def frame_latency(name: str, frames: int, fps: float = 30.0, hypotheses: bool = 
     rt.warm_up()
     times = []
     for k, target in enumerate(stream):
+        if pause_s > 0:
+            time.sleep(pause_s)
         t0 = time.perf_counter()
         res = rt.solve(target, t_s=k / fps)
         times.append(time.perf_counter() - t0)
@@ -124,6 +129,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--frames", type=int, default=600)
     p.add_argument("--hypotheses", action="store_true", help="with the multi-hypothesis search")
     p.add_argument("--no-command", action="store_true", help="without the jerk-limited command generator (command=None)")
+    p.add_argument("--pause-ms", type=float, default=0.0, help="idle before each frame, as a node's timer waits (default 0)")
     p.add_argument("--motion", metavar="DIR", help="the commanded motion on every BVH clip of DIR, not the time")
     p.add_argument("--target-velocity", choices=("zero", "estimate"), help="JerkLimitConfig.target_velocity (default: the Retargeter's)")
     p.add_argument("--synchronization", choices=("joint", "time"), help="JerkLimitConfig.synchronization (default: the Retargeter's)")
@@ -150,9 +156,11 @@ def main(argv: list[str] | None = None) -> None:
                       f"{np.mean([r['lag_q_s'] for r in m]):.3f} / {np.mean([r['lag_ee_s'] for r in m]):.3f}  "
                       f"{np.mean([r['ee_to_solution_mm'] for r in m]):7.1f}")
             continue
-        r = frame_latency(name, args.frames, hypotheses=args.hypotheses, command=False if args.no_command else jc)
         what = (" (with the search)" if args.hypotheses else "") + (" (no command generator)" if args.no_command else "")
-        print(f"{r['robot']}{what}: Retargeter.solve median {r['median_ms']:.3f} ms, p99 {r['p99_ms']:.3f} ms, max {r['max_ms']:.3f} ms")
+        for pause_ms in sorted({0.0, args.pause_ms}):
+            r = frame_latency(name, args.frames, hypotheses=args.hypotheses, command=False if args.no_command else jc, pause_s=pause_ms / 1e3)
+            when = f", {pause_ms:g} ms idle before each frame" if pause_ms else ", back to back"
+            print(f"{r['robot']}{what}{when}: Retargeter.solve median {r['median_ms']:.3f} ms, p99 {r['p99_ms']:.3f} ms, max {r['max_ms']:.3f} ms")
 
 
 if __name__ == "__main__":

@@ -57,8 +57,9 @@ def markdown_report(res: dict) -> str:
         if "live" in r:
             lv = r["live"]
             some = next(iter(lv.values()))
-            lines.append(f"Live: warm-started per-frame solve along the {some['frames']}-frame {name} stream, {some['repeats']} repeats; "
-                         f"reference chain {r['reference_chain']}, default chain {r['default_chain']}.")
+            lines.append(f"Live: warm-started per-frame solve along the {some['frames']}-frame {name} stream, {some['repeats']} repeats"
+                         + (f", {some['pause_ms']:g} ms idle before each timed frame" if some.get("pause_ms") else "")
+                         + f"; reference chain {r['reference_chain']}, default chain {r['default_chain']}.")
             lines.append("")
             lines.append("| solver | median ms | p99 ms | median / reference | EE error median mm | evaluations (median) |")
             lines.append("|---|---|---|---|---|---|")

@@ -140,8 +140,9 @@ def _run_suite(name: str, model: RobotModel, rcfg, cfg: BenchConfig, device, ech
     targets: list[dict] = []
     if "live" in cfg.sections:
         t0 = time.perf_counter()
-        live_same = bench_live(m_ref, rcfg_ref.loss, cfg.stream_frames, cfg.live_repeats, ref, cfg.live_ms_iters, cfg.backend)
-        live_default = bench_live(model, loss, cfg.stream_frames, cfg.live_repeats, None, cfg.live_ms_iters, cfg.backend)
+        pause_s = cfg.live_pause_ms / 1e3
+        live_same = bench_live(m_ref, rcfg_ref.loss, cfg.stream_frames, cfg.live_repeats, ref, cfg.live_ms_iters, cfg.backend, pause_s)
+        live_default = bench_live(model, loss, cfg.stream_frames, cfg.live_repeats, None, cfg.live_ms_iters, cfg.backend, pause_s)
         if ref is not None:
             ref_med = live_same["solvers"]["reference_slsqp"]["median_ms"]
             for v in live_default["solvers"].values():

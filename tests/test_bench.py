@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 
 import numpy as np
 import pytest
@@ -106,6 +107,25 @@ def test_compare_reference_runs_and_lists_the_targets(tmp_path, capsys):
     assert "### Targets" in md and "reference SLSQP (JAX/PyRoki)" in md
 
 
+def test_live_section_idles_before_each_timed_frame_when_asked(tmp_path):
+    """--live-pause-ms: every solver's frame comes after the idle (a node's timer wait); the run
+    takes at least frames x solvers x pause longer, and the table says so."""
+
+    path = tmp_path / "b.json"
+    t0 = time.perf_counter()
+    assert main(["bench", "--sections", "live", "--robots", "rx200", "--frames", "4", "--repeats", "1",
+                 "--live-pause-ms", "25", "--json", str(path)]) == 0  # fmt: skip
+    wall = time.perf_counter() - t0
+    data = json.loads(path.read_text())
+    live = data["robots"]["rx200"]["live"]
+    n_timed = sum(len(v["solvers"]) * v["frames"] * v["repeats"] for v in live.values())
+    assert n_timed >= 40 and wall >= n_timed * 0.025  # sleep waits at least as long as asked
+    assert all(v["pause_ms"] == 25.0 for v in live.values())
+    assert "25 ms idle before each timed frame" in markdown_report(data)
+    with pytest.raises(ValueError, match="live_pause_ms"):
+        BenchConfig(live_pause_ms=-1.0)
+
+
 def test_unknown_section_is_an_error():
     with pytest.raises(ValueError, match="unknown bench sections"):
         run_bench(BenchConfig(sections=("nope",)), echo=lambda *_: None)
@@ -137,6 +157,9 @@ def test_live_frame_script_tracks_the_stream():
 
     r = frame_latency("rx200", 12)
     assert 0 < r["median_ms"] <= r["p99_ms"] <= r["max_ms"]
+    t0 = time.perf_counter()
+    r = frame_latency("rx200", 6, pause_s=0.05)  # idle before each frame, outside the timed call
+    assert time.perf_counter() - t0 >= 6 * 0.05 and r["median_ms"] < 50.0
 
 
 def test_pi_copy_seeds_script_solves_both_robots_at_each_seed(tmp_path, capsys):

@@ -401,6 +401,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sections", default=None, help="comma-separated sections (stream,batch,fk_grad,cold_slsqp,live,offline,floor,quality)")
     p.add_argument("--markdown", default=None, help="write the suite's markdown table here (default: beside --json)")
     p.add_argument("--repeats", type=int, default=3, help="live section: passes over the stream (default 3)")
+    p.add_argument("--live-pause-ms", type=float, default=0.0,
+                   help="live section: idle before each timed frame, as a node's timer waits (default 0: back to back)")
     p.add_argument("--offline-frames", type=int, default=10000, help="offline section: sequence length (default 10000)")
     p.add_argument("--offline-chunk", type=int, default=2048, help="offline section: frames per batched solve (default 2048)")
     p.add_argument("--quality-random", type=int, default=400, help="quality section: random reachable targets (default 400)")
