@@ -19,6 +19,45 @@ def test_help_lists_subcommands():
         assert cmd in out.stdout
 
 
+def test_help_and_usage_errors_load_no_library():
+    """`ocra --help`, a subcommand's help and a usage error answer without importing torch or the
+    library (3-4 s of imports): the parser is built from argparse alone."""
+    code = (
+        "import sys\n"
+        "from ocra_torch.app.cli import main\n"
+        "for argv in (['--help'], ['retarget', '--help'], ['demo', '--loss', 'nope']):\n"
+        "    try:\n"
+        "        main(argv)\n"
+        "    except SystemExit as exc:\n"
+        "        assert exc.code == (2 if 'nope' in argv else 0), (argv, exc.code)\n"
+        "loaded = sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'numpy', 'scipy', 'ruckig'))\n"
+        "print('LOADED', loaded)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert "LOADED []" in out.stdout
+    assert "--loss: invalid choice: 'nope'" in out.stderr
+
+
+def test_warm_solver_flag_reaches_the_retargeter(tmp_path, capsys, monkeypatch):
+    """`--warm-solver slsqp` runs the demo's live loop on SLSQP; without it, the Retargeter's default."""
+    import ocra_torch.app.demo as demo
+
+    seen = []
+    real = demo.run_demo
+
+    def spy(model, out, loss, rcfg, *a, **k):
+        seen.append(rcfg.warm_solver)
+        return real(model, out, loss, rcfg, *a, **k)
+
+    monkeypatch.setattr(demo, "run_demo", spy)
+    with pytest.raises(SystemExit) as exc:
+        main(["demo", "--warm-solver", "nope"])
+    assert exc.value.code == 2 and "--warm-solver: expected one of lbfgs, slsqp, got 'nope'" in capsys.readouterr().err
+    assert main(["demo", "--out", str(tmp_path / "a"), "--duration", "0.5", "--warm-solver", "slsqp"]) == 0
+    assert main(["demo", "--out", str(tmp_path / "b"), "--duration", "0.5"]) == 0
+    assert seen == ["slsqp", "lbfgs"]
+
+
 def test_robots_lists_builtins(capsys):
     assert main(["robots"]) == 0
     out = capsys.readouterr().out

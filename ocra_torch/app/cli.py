@@ -14,8 +14,8 @@ from dataclasses import replace
 # keyframe multi-start took 6.1 ms instead of 4.0-4.5 ms, and the sequence solve of the shared
 # clips 16-20 % longer. A value set by the user wins (OMP_WAIT_POLICY=ACTIVE: spinning).
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-
-import torch  # noqa: E402
+# torch and the library load in the command that runs, not to build the parser: `ocra --help`
+# and a usage error answer at once instead of after the library's 3-4 s of imports
 
 
 def int_at_least(low: int):
@@ -34,11 +34,24 @@ def int_at_least(low: int):
     return parse
 
 
-def _add_warm_solver_arg(p: argparse.ArgumentParser) -> None:
+def _warm_solver(text: str) -> str:
     from ..retargeter import WARM_SOLVERS
 
-    p.add_argument("--warm-solver", choices=WARM_SOLVERS, default="lbfgs",
+    if text not in WARM_SOLVERS:
+        raise argparse.ArgumentTypeError(f"expected one of {', '.join(WARM_SOLVERS)}, got {text!r}")
+    return text
+
+
+def _add_warm_solver_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--warm-solver", type=_warm_solver, default=None, metavar="lbfgs|slsqp",
                    help="warm-start solver: lbfgs (warm L-BFGS, the default) or slsqp (the reference's)")
+
+
+def _retargeter_config(args: argparse.Namespace):
+    """The live Retargeter's settings: its defaults, with ``--warm-solver`` where given."""
+    from ..retargeter import RetargeterConfig
+
+    return RetargeterConfig() if args.warm_solver is None else RetargeterConfig(warm_solver=args.warm_solver)
 
 
 def _add_robot_args(p: argparse.ArgumentParser) -> None:
@@ -151,8 +164,13 @@ def _workspace(args: argparse.Namespace):
     return True, (WorkspaceMap() if choice == "identity" else None)
 
 
-def _load(args: argparse.Namespace, dtype=torch.float64):
+def _load(args: argparse.Namespace, dtype=None):
+    """The robot of the ``--robot`` / ``--urdf`` / workspace flags (``dtype`` default float64)."""
+    import torch
+
     from ..robots import load_robot
+
+    dtype = torch.float64 if dtype is None else dtype
 
     _, workspace = _workspace(args)  # None: the robot's default
     if workspace is not None and workspace.scale != 1.0:  # demo and live normalise in direction mode
@@ -164,11 +182,10 @@ def _load(args: argparse.Namespace, dtype=torch.float64):
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from .demo import format_summary, run_demo
-    from ..retargeter import RetargeterConfig
 
     model, cfg = _load(args)
     loss = replace(cfg.loss, kind=args.loss).with_weights(args.loss_weights)
-    out = run_demo(model, args.out, loss, RetargeterConfig(warm_solver=args.warm_solver), args.fps, args.duration)
+    out = run_demo(model, args.out, loss, _retargeter_config(args), args.fps, args.duration)
     print(format_summary(out))
     return 0 if out.trajectory.valid.any() else 1
 
@@ -272,8 +289,9 @@ def cmd_retarget(args: argparse.Namespace) -> int:
 
 
 def cmd_live(args: argparse.Namespace) -> int:
+    import torch
+
     from .live import LiveConfig, run_live
-    from ..retargeter import RetargeterConfig
 
     torch.set_num_threads(args.threads)
     args.device = "cpu"
@@ -290,7 +308,7 @@ def cmd_live(args: argparse.Namespace) -> int:
         duration_s=args.duration,
         preview=args.preview,
     )
-    summary = run_live(model, cfg.loss.with_weights(args.loss_weights), live, RetargeterConfig(warm_solver=args.warm_solver))
+    summary = run_live(model, cfg.loss.with_weights(args.loss_weights), live, _retargeter_config(args))
     print(f"ocra live: {summary}")
     return 0 if summary.commanded > 0 else 1
 
