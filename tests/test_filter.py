@@ -104,15 +104,34 @@ def test_a_still_arm_holds_on_a_large_robot_whatever_its_first_frame(seed):
     One Euro filter's cutoff rises with its speed estimate, which the jitter alone lifts, so a
     plain cutoff let the filtered value wander from it past the band (measured: the hand's
     output moved 1.7-2.3 cm on 7 of these 12 seeds, the elbow's up to 7.6 cm). With the jitter's
-    share taken off the speed (``noise_speed``), the hand stays within 1 cm and the elbow 3 cm."""
+    share taken off the speed (``noise_speed``), the hand stays within 1 cm, and with the
+    keypoints' bands 2.5 jitters wide and not narrowed by a falling estimate, the elbow too
+    (it moved 2.3 cm on one seed with a band of 2)."""
     L = 0.95
     t, x = noisy_still(seed, noise_m=0.01 * L / 0.532)
     x[:, :9] *= L / ARM_M  # the pose scaled to the larger arm
     y = run(x, t, arm_m=L)
     assert path_m(y[:, 6:9]) <= 0.01
-    assert path_m(y[:, 3:6]) <= 0.03
+    assert path_m(y[:, 3:6]) <= 0.01
     y_plain = run(x, t, FilterConfig(noise_speed=0.0), arm_m=L)
     assert path_m(y_plain[:, 6:9]) + path_m(y_plain[:, 3:6]) >= path_m(y[:, 6:9]) + path_m(y[:, 3:6])
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_falling_jitter_estimate_does_not_drag_a_still_output(seed):
+    """A still hand whose noise drops from 3 cm to 0.3 cm a coordinate after 3 s (a camera's
+    light improves), its first frame 6 cm off the mean (one noisy sample, where the output
+    starts): while the noise is high the band is wider than 6 cm and the output holds; as the
+    estimate falls to below the fixed band (5.1 cm here), the band narrows only as far as the
+    filtered hand is, so the output still holds, where clamping the band to the new full width
+    dragged it by about a centimetre. Real motion (the 17 cm reach below) is still followed."""
+    t, x = noisy_still(seed, seconds=8.0, noise_m=0.03)
+    x[90:, :9] = POSE[:9] + 0.1 * (x[90:, :9] - POSE[:9])  # 0.3 cm from 3 s on
+    x[0, 6:9] = POSE[6:9] + [0.06, 0.0, 0.0]
+    f = TargetFilter(FilterConfig(), ARM_M)
+    y = np.stack([f(x[k], float(t[k])) for k in range(len(x))])
+    assert f.jitter(2) < 0.5 * FilterConfig().deadband * ARM_M  # the estimate did fall below the fixed band
+    assert path_m(y[:, 6:9]) == 0.0
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -135,7 +154,7 @@ def test_a_still_hand_whose_orientation_jitters_by_ten_degrees_holds_still(seed)
     from 1 s on the output orientation travels under 3 deg in 9 s (without it, above 1 rad)."""
     t, x = noisy_still(seed, noise_rad=0.17)
     y = run(x, t)
-    y_fixed = run(x, t, FilterConfig(noise_band=0.0, noise_release=0.0, noise_speed=0.0))
+    y_fixed = run(x, t, FilterConfig(noise_band=0.0, noise_band_rot=0.0, noise_release=0.0, noise_speed=0.0))
     settled = slice(30, None)
     assert angle_rad(y_fixed[settled][1:, 9:], y_fixed[settled][:-1, 9:]).sum() > 1.0
     assert angle_rad(y[settled][1:, 9:], y[settled][:-1, 9:]).sum() < math.radians(3.0)
@@ -168,7 +187,7 @@ def test_a_smooth_rotation_is_not_taken_for_jitter():
     f = TargetFilter(FilterConfig(), ARM_M)
     y = np.stack([f(x[k], float(t[k])) for k in range(T)])
     assert f.orientation_jitter_rad < 1e-3
-    y_fixed = run(x, t, FilterConfig(noise_band=0.0, noise_release=0.0, noise_speed=0.0))
+    y_fixed = run(x, t, FilterConfig(noise_band=0.0, noise_band_rot=0.0, noise_release=0.0, noise_speed=0.0))
     # the same output but for the first frames (before the estimate the cutoff stays at rest, and
     # this rotation starts at full speed) and the speed the tiny estimate takes off the cutoff's
     assert np.array_equal(y[:, :9], y_fixed[:, :9])
@@ -179,7 +198,7 @@ def test_a_smooth_rotation_is_not_taken_for_jitter():
 def test_a_plain_one_euro_filter_would_not_hold_the_arm_still():
     """The deadband is what makes the output still: without it the filtered jitter moves on."""
     t, x = noisy_still(0)
-    y = run(x, t, FilterConfig(deadband=0.0, deadband_rad=0.0, noise_band=0.0, noise_release=0.0, noise_speed=0.0))
+    y = run(x, t, FilterConfig(deadband=0.0, deadband_rad=0.0, noise_band=0.0, noise_band_rot=0.0, noise_release=0.0, noise_speed=0.0))
     assert path_m(y[:, 6:9]) > 0.5
 
 
@@ -243,7 +262,10 @@ def test_a_step_is_followed_to_within_the_band_and_a_step_inside_the_band_is_hel
     # the output settles less than the band short of the new value (the band closed while the
     # filtered value moved fast, and reopened as it slowed down); a plain backlash stops a band short
     assert 0 < x[-1, 6] - y[-1, 6] < 0.5 * band
-    _, y_plain = step_response(0.2, replace(cfg, release_speed=math.inf))
+    # (the noise bands off: the step's third differences lift the jitter estimate, and a still
+    # band wider than the full band does not narrow as that estimate falls, so with them a plain
+    # backlash may stop farther short; the default release rule closes the band in the step)
+    _, y_plain = step_response(0.2, replace(cfg, release_speed=math.inf, noise_band=0.0))
     assert x[-1, 6] - y_plain[-1, 6] == pytest.approx(band, rel=1e-3)
     x, y = step_response(0.5 * band, cfg)
     assert np.array_equal(y, np.tile(POSE, (120, 1)))
@@ -381,7 +403,7 @@ def test_the_output_stays_among_the_inputs(seed, n, scale, dt):
     "name,bad",
     [("min_cutoff_hz", 0.0), ("beta", -1.0), ("d_cutoff_hz", math.inf), ("deadband", 1.0), ("release_speed", 0.0),
      ("beta_rot", math.nan), ("deadband_rad", 4.0), ("release_speed_radps", -2.0), ("default_dt_s", 0.0),
-     ("reset_after_s", -1.0), ("deadband", True), ("beta", "4"), ("noise_band", -1.0), ("noise_release", math.inf),
+     ("reset_after_s", -1.0), ("deadband", True), ("beta", "4"), ("noise_band", -1.0), ("noise_band_rot", math.nan), ("noise_release", math.inf),
      ("noise_rise_s", 0.0), ("noise_fall_s", -0.1)],
 )
 def test_config_errors_name_the_field_and_its_range(name, bad):
@@ -542,7 +564,7 @@ def test_lag_on_the_shared_clips(shared_clips):
     # default filter is nearly the one without them: its keypoints within 1 % of the arm length
     # and its orientation within 1 degree on 95 % of the frames (measured 0.53-0.89 % and 0.66 deg;
     # the rest: the first frames of a clip that starts moving, before the estimate, and the punch)
-    fixed = FilterConfig(noise_band=0.0, noise_release=0.0, noise_speed=0.0)
+    fixed = FilterConfig(noise_band=0.0, noise_band_rot=0.0, noise_release=0.0, noise_speed=0.0)
     model = load_robot("rx200")[0]
     L = model.proportions().arm_m
     d_key, d_rot = [], []

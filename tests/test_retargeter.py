@@ -388,7 +388,7 @@ def test_a_still_hand_whose_orientation_jitters_gives_a_still_robot(robot):
     T = 300
     targets = _still_targets(model, T, 0.01, 0.17)
     travel = {}
-    fixed = RetargeterConfig().filter.__class__(noise_band=0.0, noise_release=0.0, noise_speed=0.0)
+    fixed = RetargeterConfig().filter.__class__(noise_band=0.0, noise_band_rot=0.0, noise_release=0.0, noise_speed=0.0)
     for name, rcfg in (("default", RetargeterConfig()), ("fixed band", RetargeterConfig(filter=fixed))):
         rt = Retargeter(model, cfg.loss, rcfg)
         q = np.array([rt.solve(targets[k], k / 30.0).q_rad for k in range(T)])

@@ -82,14 +82,19 @@ class FilterConfig:
     * ``regrow_s``: how long the closed band takes to reopen once the keypoint is slower.
     * ``beta_rot`` (Hz per rad/s), ``deadband_rad``, ``release_speed_radps`` (rad/s): the same
       for the hand orientation.
-    * ``noise_band``, ``noise_release``: each keypoint's deadband and the hand orientation's is
-      at least ``noise_band`` times the estimated jitter of its raw values (RMS, m or rad:
-      :meth:`TargetFilter.jitter`), and its release speed is raised by ``noise_release`` times
-      the speed that jitter alone gives the filtered value at rest: a still hand whose
-      orientation jitters by several degrees (a camera's hand landmarks) holds still. The jitter
-      is estimated from third differences, rising over ``noise_rise_s`` and falling over
-      ``noise_fall_s``; on smooth motion it stays far below the fixed bands. 0: the fixed band
-      and release speed alone.
+    * ``noise_band``, ``noise_band_rot``, ``noise_release``: each keypoint's deadband is at
+      least ``noise_band`` times the estimated jitter of its raw values (RMS, m:
+      :meth:`TargetFilter.jitter`), the hand orientation's ``noise_band_rot`` times its own
+      (rad), and each release speed is raised by ``noise_release`` times the speed that jitter
+      alone gives the filtered value at rest: a still hand whose orientation jitters by several
+      degrees (a camera's hand landmarks) holds still. The jitter is estimated from third
+      differences, rising over ``noise_rise_s`` and falling over ``noise_fall_s``; on smooth
+      motion it stays far below the fixed bands. A band wider than its full width because the
+      estimate fell narrows only as far as the filtered value's distance, so the estimate alone
+      never moves the output. The keypoints' 2.5: the output holds the stream's first sample,
+      about one jitter RMS off the arm's mean, and at 2 (the orientation's) the filtered value
+      still crossed that band in some noise draws of the still-arm bench (docs/offline.md). 0:
+      the fixed band and release speed alone.
     * ``noise_speed``: the One Euro filter's speed estimate is taken as the square root of its
       square less ``noise_speed**2`` times the square of what that jitter alone gives it (white
       noise adds in quadrature): the jitter of a still arm does not raise the cutoff, so the
@@ -117,7 +122,8 @@ class FilterConfig:
     release_speed_radps: float = 0.3
     default_dt_s: float = 1.0 / 30.0
     reset_after_s: float = 0.5
-    noise_band: float = 2.0
+    noise_band: float = 2.5
+    noise_band_rot: float = 2.0
     noise_release: float = 2.0
     noise_rise_s: float = 2.0
     noise_fall_s: float = 0.2
@@ -140,6 +146,7 @@ class FilterConfig:
             "default_dt_s": ("> 0 s", lambda v: 0 < v and finite(v)),
             "reset_after_s": ("> 0 s (inf: never)", lambda v: 0 < v),
             "noise_band": (">= 0 (0: off)", lambda v: 0 <= v and finite(v)),
+            "noise_band_rot": (">= 0 (0: off)", lambda v: 0 <= v and finite(v)),
             "noise_release": (">= 0 (0: off)", lambda v: 0 <= v and finite(v)),
             "noise_rise_s": ("> 0 s", lambda v: 0 < v and finite(v)),
             "noise_fall_s": ("> 0 s", lambda v: 0 < v and finite(v)),
@@ -185,7 +192,7 @@ class TargetFilter:
         self._release = (v, v, v, cfg.release_speed_radps)
         self._regrow = tuple(w / cfg.regrow_s for w in self._full)
         self._jitter_scale = 1.0 / _jitter_bias(cfg.noise_rise_s / cfg.noise_fall_s)
-        self._noisy = cfg.noise_band > 0.0 or cfg.noise_release > 0.0 or cfg.noise_speed > 0.0  # the jitter estimate runs
+        self._noisy = cfg.noise_band > 0.0 or cfg.noise_band_rot > 0.0 or cfg.noise_release > 0.0 or cfg.noise_speed > 0.0  # the jitter estimate runs
         self.reset()
 
     def reset(self) -> None:
@@ -298,8 +305,9 @@ class TargetFilter:
         settling = self._noise_n < cfg.noise_settle_frames
         for g in range(4):
             j = self.jitter(g)
-            if cfg.noise_band * j > full[g]:
-                full[g] = cfg.noise_band * j
+            nb = cfg.noise_band if g < 3 else cfg.noise_band_rot
+            if nb * j > full[g]:
+                full[g] = nb * j
                 regrow[g] = full[g] / cfg.regrow_s
                 if settling:
                     release[g] = math.inf
@@ -362,8 +370,9 @@ class TargetFilter:
             d0, d1, d2 = xf[lo] - out[lo], xf[i1] - out[i1], xf[i2] - out[i2]
             dist = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
             # the band narrows while the keypoint moves faster than the release speed, reopens when slower
-            w = width[g] + (release[g] - speed[g] if speed[g] > release[g] else regrow[g]) * dt
-            band = width[g] = 0.0 if w <= 0.0 else (w if w < full[g] else full[g])
+            moving = speed[g] > release[g]
+            w = width[g] + (release[g] - speed[g] if moving else regrow[g]) * dt
+            band = width[g] = 0.0 if w <= 0.0 else (w if w < full[g] else _cap(full[g], width[g], w, dist, moving))
             if dist > band:  # dragged along, band behind the filtered keypoint
                 k = 1.0 - band / dist
                 out[lo] += k * d0
@@ -372,8 +381,9 @@ class TargetFilter:
         c = out[9] * xf[9] + out[10] * xf[10] + out[11] * xf[11] + out[12] * xf[12]
         ac = -c if c < 0.0 else c
         half = math.acos(ac if ac < 1.0 else 1.0)  # half the rotation angle from the output to the filtered
-        w = width[3] + (release[3] - speed[3] if speed[3] > release[3] else regrow[3]) * dt
-        band = width[3] = 0.0 if w <= 0.0 else (w if w < full[3] else full[3])
+        moving = speed[3] > release[3]
+        w = width[3] + (release[3] - speed[3] if moving else regrow[3]) * dt
+        band = width[3] = 0.0 if w <= 0.0 else (w if w < full[3] else _cap(full[3], width[3], w, 2.0 * half, moving))
         if 2.0 * half <= band:
             return
         if band == 0.0 or half < 1e-9:
@@ -388,6 +398,18 @@ class TargetFilter:
         q0, q1, q2, q3 = wa * out[9] + wb * xf[9], wa * out[10] + wb * xf[10], wa * out[11] + wb * xf[11], wa * out[12] + wb * xf[12]
         n = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
         out[9:13] = (q0 / n, q1 / n, q2 / n, q3 / n)
+
+
+def _cap(full: float, width: float, w: float, dist: float, moving: bool) -> float:
+    """A band ``w`` that reached its full width ``full``, from ``width`` the frame before, with
+    the filtered value ``dist`` from the output. Grown into it, or ``moving`` (faster than the
+    release speed): the full band. Still, and wider than a full band that shrank (its jitter
+    estimate fell): it narrows only as far as ``dist``, so the estimate falling never drags a
+    still output (a still arm's jitter estimate rises and falls about the band); only the
+    filtered value moving out past it does."""
+    if moving or width <= full:
+        return full
+    return dist if full < dist < w else (full if dist <= full else w)
 
 
 @lru_cache(maxsize=16)  # a function of the config alone: solved once, not per filter (a clip, a stream)
