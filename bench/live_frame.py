@@ -1,6 +1,6 @@
 """The live frame end to end, alone in its process: ``Retargeter.solve`` with its defaults along
 a robot's reachable stream, target in, command with its loss terms and EE error out
-(``python bench/live_frame.py [--robots rx200,panda] [--frames 600] [--hypotheses] [--no-command] [--pause-ms MS]``).
+(``python bench/live_frame.py [--robots rx200,panda] [--frames 600] [--hypotheses] [--no-command] [--pause-ms MS] [--still]``).
 
 The same loop as ``bench/live.py``'s ``retargeter_end_to_end`` row, without the other solvers
 timed in between; one torch thread, as a live node runs it. ``--hypotheses``: with the
@@ -9,6 +9,10 @@ multi-hypothesis search (``RetargeterConfig(hypotheses=HypothesisConfig())``, of
 the solution), so that its cost shows against the default in the same run. ``--pause-ms``:
 each frame after that long idle (a live node's timer waits about 33 ms between frames at 30 Hz;
 the caches are then cold); the back-to-back figure is printed beside it, from the same process.
+
+``--still``: instead, ``ocra bench --motion``'s still-arm rows (a still arm with 1 cm keypoint
+noise, a steady and a noisy hand frame, the worst of 10 noise draws and their mean) with this
+command generator (``--synchronization``, ``--target-velocity``).
 
 ``--motion DIR``: the commanded motion instead of the time, on every BVH clip of ``DIR`` (read
 and normalised as ``ocra bench --motion`` does; the Retargeter filters its input itself) and on
@@ -123,6 +127,19 @@ def motion_rows(name: str, motion_dir: str, command=None) -> list[dict]:
     return rows
 
 
+def still_rows(name: str, command) -> str:
+    """The still-arm rows (steady and noisy hand frame) of ``ocra bench --motion`` for one robot
+    with the live command generator ``command``: gripper travel per 10 s, worst draw (mean), cm."""
+    from ocra_torch.bench.motion import MotionBenchConfig, still_arm_row
+    from ocra_torch.retargeter import RetargeterConfig
+    from ocra_torch.robots import load_robot
+
+    model, cfg = load_robot(name, dtype=torch.float64)
+    rows = [still_arm_row(model, cfg.loss, MotionBenchConfig(), noisy, RetargeterConfig(command=command)) for noisy in (False, True)]
+    return ", ".join(f"{what} {r['gripper_travel_cm']:.2f} ({r['gripper_travel_cm_mean']:.2f}) cm"
+                     for what, r in zip(("steady hand frame", "noisy hand frame"), rows))  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--robots", default="rx200,panda")
@@ -130,6 +147,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--hypotheses", action="store_true", help="with the multi-hypothesis search")
     p.add_argument("--no-command", action="store_true", help="without the jerk-limited command generator (command=None)")
     p.add_argument("--pause-ms", type=float, default=0.0, help="idle before each frame, as a node's timer waits (default 0)")
+    p.add_argument("--still", action="store_true", help="the still-arm rows of ocra bench --motion with this command generator")
     p.add_argument("--motion", metavar="DIR", help="the commanded motion on every BVH clip of DIR, not the time")
     p.add_argument("--target-velocity", choices=("zero", "estimate"), help="JerkLimitConfig.target_velocity (default: the Retargeter's)")
     p.add_argument("--synchronization", choices=("joint", "time"), help="JerkLimitConfig.synchronization (default: the Retargeter's)")
@@ -142,6 +160,9 @@ def main(argv: list[str] | None = None) -> None:
                  **{k: v for k, v in (("target_velocity", args.target_velocity), ("synchronization", args.synchronization)) if v})
     torch.set_num_threads(1)
     for name in args.robots.split(","):
+        if args.still:
+            print(f"{name}, command {jc}: " + still_rows(name, jc))
+            continue
         if args.motion:
             print(f"{name}, command {jc}")
             print(f"{'clip':30s} {'method':14s} v/a/j violations  jerk RMS  lag q / EE s  EE to solution mm  generator us")

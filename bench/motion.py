@@ -491,15 +491,16 @@ def still_arm_frames(seconds: float = 10.0, hz: float = 30.0, noise_m: float = 0
     return np.arange(T) / hz, frames
 
 
-def still_arm_row(model: RobotModel, loss: LossConfig, cfg: MotionBenchConfig, noisy_hand: bool = False) -> dict:
-    """The live ``Retargeter`` on :func:`still_arm_frames`, normalised like a clip: the gripper's
-    (EE's) path length and the joint travel over the commands."""
+def still_arm_row(model: RobotModel, loss: LossConfig, cfg: MotionBenchConfig, noisy_hand: bool = False,
+                  rcfg: RetargeterConfig = RetargeterConfig()) -> dict:  # fmt: skip
+    """The live ``Retargeter`` (settings ``rcfg``) on :func:`still_arm_frames`, normalised like a
+    clip: the gripper's (EE's) path length and the joint travel over the commands."""
     continuous = ~model.bounded.cpu().numpy()
     travel, settled, joints, viol, solve_s, extra = [], [], [], 0, 0.0, {}
     for seed in range(cfg.seed, cfg.seed + cfg.still_seeds):  # one noise draw is one sample: the worst of several
         t_s, frames = still_arm_frames(cfg.still_s, cfg.still_hz, cfg.still_noise_m, seed, noisy_hand)
         targets, _ = prepare_targets(model, frames, RetargetConfig(), t_s)
-        run = run_live(model, loss, t_s, live_inputs(model, frames, t_s, targets)[0])
+        run = run_live(model, loss, t_s, live_inputs(model, frames, t_s, targets)[0], rcfg)
         q = run.q_cmd_rad
         ok = np.isfinite(q).all(axis=1)
         with torch.no_grad():

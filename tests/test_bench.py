@@ -162,6 +162,20 @@ def test_live_frame_script_tracks_the_stream():
     assert time.perf_counter() - t0 >= 6 * 0.05 and r["median_ms"] < 50.0
 
 
+def test_live_frame_still_rows_are_the_motion_benchs_still_arm_with_that_command():
+    """bench/live_frame.py --still: the still-arm rows of ocra bench --motion (worst of the noise
+    draws, their mean) with the command generator given; with the live default it is that row."""
+    from ocra_torch.bench.live_frame import still_rows
+    from ocra_torch.bench.motion import MotionBenchConfig, still_arm_row
+    from ocra_torch.retargeter import LIVE_COMMAND
+
+    text = still_rows("so101", LIVE_COMMAND)
+    model, cfg = load_robot("so101", dtype=torch.float64)
+    r = still_arm_row(model, cfg.loss, MotionBenchConfig(), True)
+    assert f"noisy hand frame {r['gripper_travel_cm']:.2f} ({r['gripper_travel_cm_mean']:.2f}) cm" in text
+    assert text.startswith("steady hand frame ")
+
+
 def test_pi_copy_seeds_script_solves_both_robots_at_each_seed(tmp_path, capsys):
     """bench/pi_copy_seeds.py on one shared clip at two seeds: each seed is a solve of its own (the
     seed reaches the multi-start and the branch tracks), both robots travel, and the ratios print."""
