@@ -89,12 +89,13 @@ class FilterConfig:
       alone gives the filtered value at rest: a still hand whose orientation jitters by several
       degrees (a camera's hand landmarks) holds still. The jitter is estimated from third
       differences, rising over ``noise_rise_s`` and falling over ``noise_fall_s``; on smooth
-      motion it stays far below the fixed bands. A band wider than its full width because the
-      estimate fell narrows only as far as the filtered value's distance, so the estimate alone
-      never moves the output. The keypoints' 2.5: the output holds the stream's first sample,
-      about one jitter RMS off the arm's mean, and at 2 (the orientation's) the filtered value
-      still crossed that band in some noise draws of the still-arm bench (docs/offline.md). 0:
-      the fixed band and release speed alone.
+      motion it stays far below the fixed bands. A still band (its keypoint slower than the
+      release speed) wider than its full width because the estimate fell narrows only as far as
+      the filtered value's distance, so the estimate alone never moves a still output. The
+      keypoints' 2.5: the output holds the stream's first sample, about one jitter RMS off the
+      arm's mean, and at 2 (the orientation's) the filtered value still crossed that band in
+      some noise draws of the still-arm bench (docs/offline.md). 0: the fixed band and release
+      speed alone.
     * ``noise_speed``: the One Euro filter's speed estimate is taken as the square root of its
       square less ``noise_speed**2`` times the square of what that jitter alone gives it (white
       noise adds in quadrature): the jitter of a still arm does not raise the cutoff, so the
@@ -192,7 +193,8 @@ class TargetFilter:
         self._release = (v, v, v, cfg.release_speed_radps)
         self._regrow = tuple(w / cfg.regrow_s for w in self._full)
         self._jitter_scale = 1.0 / _jitter_bias(cfg.noise_rise_s / cfg.noise_fall_s)
-        self._noisy = cfg.noise_band > 0.0 or cfg.noise_band_rot > 0.0 or cfg.noise_release > 0.0 or cfg.noise_speed > 0.0  # the jitter estimate runs
+        # the jitter estimate runs where any rule reads it
+        self._noisy = any(v > 0.0 for v in (cfg.noise_band, cfg.noise_band_rot, cfg.noise_release, cfg.noise_speed))
         self.reset()
 
     def reset(self) -> None:
@@ -293,7 +295,7 @@ class TargetFilter:
 
     def _noise_bands(self, r0: float, a_s: float, inv_dt: float) -> tuple[list, list, list]:
         """Each group's band, release speed and regrowth rate over its estimated jitter ``j``: the
-        band at least ``noise_band * j``, the release speed raised by ``noise_release`` times the
+        band at least ``noise_band * j`` (the orientation's ``noise_band_rot * j``), the release speed raised by ``noise_release`` times the
         speed that jitter alone gives the filtered value at rest (``r0``: ``2 pi dt`` times the
         cutoff at rest). Before the first jitter sample no band narrows; while the estimate is
         settling, a band that the jitter widens opens at once and does not narrow."""
@@ -372,7 +374,7 @@ class TargetFilter:
             # the band narrows while the keypoint moves faster than the release speed, reopens when slower
             moving = speed[g] > release[g]
             w = width[g] + (release[g] - speed[g] if moving else regrow[g]) * dt
-            band = width[g] = 0.0 if w <= 0.0 else (w if w < full[g] else _cap(full[g], width[g], w, dist, moving))
+            band = width[g] = 0.0 if w <= 0.0 else (w if w < full[g] else _band_at_full(full[g], width[g], w, dist, moving))
             if dist > band:  # dragged along, band behind the filtered keypoint
                 k = 1.0 - band / dist
                 out[lo] += k * d0
@@ -383,7 +385,7 @@ class TargetFilter:
         half = math.acos(ac if ac < 1.0 else 1.0)  # half the rotation angle from the output to the filtered
         moving = speed[3] > release[3]
         w = width[3] + (release[3] - speed[3] if moving else regrow[3]) * dt
-        band = width[3] = 0.0 if w <= 0.0 else (w if w < full[3] else _cap(full[3], width[3], w, 2.0 * half, moving))
+        band = width[3] = 0.0 if w <= 0.0 else (w if w < full[3] else _band_at_full(full[3], width[3], w, 2.0 * half, moving))
         if 2.0 * half <= band:
             return
         if band == 0.0 or half < 1e-9:
@@ -400,7 +402,7 @@ class TargetFilter:
         out[9:13] = (q0 / n, q1 / n, q2 / n, q3 / n)
 
 
-def _cap(full: float, width: float, w: float, dist: float, moving: bool) -> float:
+def _band_at_full(full: float, width: float, w: float, dist: float, moving: bool) -> float:
     """A band ``w`` that reached its full width ``full``, from ``width`` the frame before, with
     the filtered value ``dist`` from the output. Grown into it, or ``moving`` (faster than the
     release speed): the full band. Still, and wider than a full band that shrank (its jitter
