@@ -205,6 +205,20 @@ def test_still_arm_input_has_the_stated_noise_and_a_steady_hand_frame():
     assert torch.equal(again.p_elbow_m, frames.p_elbow_m)  # seeded
 
 
+@pytest.mark.parametrize("noisy_hand", [False, True])
+def test_the_still_arm_target_holds_from_the_first_frame_in_every_draw(noisy_hand):
+    """Issue 13's still arm on the panda, whose 0.95 m arm turns 1 cm of human noise into the
+    most target jitter of the built-ins: through the live Retargeter, over the whole 10 s from
+    the first frame, the gripper travels at most 2 cm in each of the bench's 10 noise draws
+    (the filter of before, bands 2 jitters wide that followed a falling estimate: 3.59 / 3.38 cm
+    in its worst draw)."""
+    from ocra_torch.bench.motion import still_arm_row
+
+    model, cfg = load_robot("panda", dtype=torch.float64)
+    row = still_arm_row(model, cfg.loss, MotionBenchConfig(), noisy_hand)
+    assert row["seeds"] == 10 and row["gripper_travel_cm"] <= 2.0, row
+
+
 def test_live_inputs_never_filter_twice(rx200, monkeypatch):
     """A Retargeter that filters its own input is fed the clip unfiltered and judged on it
     filtered with its settings; one that does not gets the targets as ``ocra retarget`` makes them."""
