@@ -295,9 +295,9 @@ class TargetFilter:
 
     def _noise_bands(self, r0: float, a_s: float, inv_dt: float) -> tuple[list, list, list]:
         """Each group's band, release speed and regrowth rate over its estimated jitter ``j``: the
-        band at least ``noise_band * j`` (the orientation's ``noise_band_rot * j``), the release speed raised by ``noise_release`` times the
-        speed that jitter alone gives the filtered value at rest (``r0``: ``2 pi dt`` times the
-        cutoff at rest). Before the first jitter sample no band narrows; while the estimate is
+        band at least ``noise_band * j`` (the orientation's ``noise_band_rot * j``), the release
+        speed raised by ``noise_release`` times the speed that jitter alone gives the filtered
+        value at rest (``r0``: ``2 pi dt`` times the cutoff at rest). Before the first jitter sample no band narrows; while the estimate is
         settling, a band that the jitter widens opens at once and does not narrow."""
         cfg = self.cfg
         full, release, regrow = list(self._full), list(self._release), list(self._regrow)
@@ -411,7 +411,7 @@ def _band_at_full(full: float, width: float, w: float, dist: float, moving: bool
     filtered value moving out past it does."""
     if moving or width <= full:
         return full
-    return dist if full < dist < w else (full if dist <= full else w)
+    return max(full, min(w, dist))
 
 
 @lru_cache(maxsize=16)  # a function of the config alone: solved once, not per filter (a clip, a stream)
